@@ -1,15 +1,17 @@
 """Q-REG*: the learned matcher trained without (A, configs/matcher_base.json) and with (B,
 configs/matcher_qreg.json) the pose loss L_pose, on the held-out real 3DMatch pairs (any pair with fragment 21
-or 34: 9 of the 19 pairs of shared/data/3dmatch, never trained on).
+or 34: 9 of the 19 pairs of shared/data/3dmatch; no view of those fragments is ever trained on).
 
-Matches: learned descriptors of 5 cm keypoints, top-2000 mutual dual-softmax matches, given as coordinates;
-local surfaces in the 2.5 cm clouds; inlier threshold 7.5 cm (as benchmarks/real_pairs.py).
+Matches: learned descriptors of 5 cm keypoints, every source keypoint's best target, the 1000 most confident
+kept (qreg3d.learned.match), given as coordinates; local surfaces in the 2.5 cm clouds; inlier threshold 7.5 cm
+(as benchmarks/real_pairs.py).  Reference row: the library's FPFH front end (Open3D, 5 cm, mutual matches).
 IR: matches within 10 cm under GT; FMR: pairs with IR > 5 %; RR: RMSE of the GT correspondences < 0.2 m;
 RRE / RTE: medians over registered pairs; mean RRE / RTE / RMSE over all pairs.  Each number is the mean
-+- standard deviation over the seeds (one checkpoint per seed).
++- population standard deviation over the seeds (one checkpoint per seed); "B - A" rows: per-seed differences
+(seed s of B minus seed s of A), mean +- std.
 
-    python benchmarks/learned_matcher.py --runs /tmp/runs   # folders base-s*/model.pt and qreg-s*/model.pt
-    python benchmarks/learned_matcher.py                    # the committed src/qreg3d/checkpoints/*.pt
+    python benchmarks/learned_matcher.py --runs runs   # folders base-s*/model.pt and qreg-s*/model.pt
+    python benchmarks/learned_matcher.py               # the committed src/qreg3d/checkpoints/*.pt
 """
 from __future__ import annotations
 
@@ -21,11 +23,15 @@ import numpy as np
 import torch
 from _common import markdown_table, require_data
 
-from qreg3d.learned import CHECKPOINT_DIR, load_matcher
+from qreg3d.features import fpfh, match_features
+from qreg3d.learned import CHECKPOINT_DIR, MAX_MATCHES, load_matcher
 from qreg3d.train import evaluate, real_pairs
 
-ROWS = [("matcher(A) + ransac-50k", "base", "ransac-50k"), ("matcher(A) + qreg", "base", "qreg"),
-        ("matcher(B) + q (QT)", "qreg", "q"), ("matcher(B) + qreg (QTL = Q-REG*)", "qreg", "qreg")]
+# (label, checkpoint kind, registration method)
+ROWS = [("matcher(A) + ransac-50k", "base", "ransac-50k"), ("matcher(A) + q", "base", "q"),
+        ("matcher(A) + qreg", "base", "qreg"), ("matcher(B) + q (QT)", "qreg", "q"),
+        ("matcher(B) + qreg (QTL = Q-REG*)", "qreg", "qreg")]
+COLS = ["IR %", "FMR %", "RR %", "RRE deg", "RTE cm", "mean RRE", "mean RTE cm", "mean RMSE cm"]
 
 
 def checkpoints(runs, kind):
@@ -44,18 +50,28 @@ def metrics(rows, method):
             "mean RMSE cm": 100 * np.mean([r[method]["rmse"] for r in rows])}
 
 
+def cell(values):
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    return "-" if not len(v) else f"{v.mean():.1f} ± {v.std():.1f}" if len(v) > 1 else f"{v.mean():.1f}"
+
+
+def fpfh_matcher(src, tgt, voxel):
+    return match_features(fpfh(src, voxel), fpfh(tgt, voxel), mutual=True)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", default=None, help="folder with base-s*/model.pt and qreg-s*/model.pt")
     ap.add_argument("--pairs", type=int, default=None, help="only the first N held-out pairs")
     ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--max-matches", type=int, default=2000)
+    ap.add_argument("--max-matches", type=int, default=MAX_MATCHES)
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     pairs = real_pairs(require_data("3dmatch"), [21, 34], held_out=True)[:args.pairs]
-    results = {}  # (kind, method) -> list over seeds of metrics dicts
-    per_pair = {}
     t0 = time.perf_counter()
+    _, ref = evaluate(fpfh_matcher, pairs, methods=("qreg",), return_rows=True)
+    results, per_pair = {}, {}  # (kind, method) -> per-seed metrics; kind -> per-seed rows
     for kind in ("base", "qreg"):
         methods = sorted({m for _, k, m in ROWS if k == kind})
         for ck in checkpoints(args.runs, kind):
@@ -64,25 +80,28 @@ def main():
             for m in methods:
                 results.setdefault((kind, m), []).append(metrics(rows, m))
             per_pair.setdefault(kind, []).append(rows)
-    cols = ["IR %", "FMR %", "RR %", "RRE deg", "RTE cm", "mean RRE", "mean RTE cm", "mean RMSE cm"]
-    table = []
+    table = [["FPFH (Open3D, mutual) + qreg", "-"] + [cell([metrics(ref, "qreg")[c]]) for c in COLS]]
     for label, kind, m in ROWS:
         ms = results.get((kind, m), [])
-        cells = []
-        for c in cols:
-            v = np.array([x[c] for x in ms], dtype=float)
-            v = v[np.isfinite(v)]
-            cells.append("-" if not len(v) else f"{v.mean():.1f} ± {v.std():.1f}" if len(v) > 1 else f"{v.mean():.1f}")
-        table.append([label, len(ms)] + cells)
-    print(f"{len(pairs)} held-out real pairs (fragment 21 or 34), top-{args.max_matches} mutual learned matches; "
-          f"mean ± std over seeds (population std); {time.perf_counter() - t0:.0f} s\n")
-    print(markdown_table(["method", "seeds"] + cols, table))
-    print("\nIR % per pair (mean over seeds):\n")
-    names = [r["name"] for r in next(iter(per_pair.values()))[0]]
-    print(markdown_table(["pair"] + [f"IR {k}" for k in per_pair] + [f"RR {k}+qreg (of seeds)" for k in per_pair],
-                         [[n] + [f"{100 * np.mean([rs[i]['ir'] for rs in per_pair[k]]):.1f}" for k in per_pair]
-                          + [f"{sum(rs[i]['qreg']['ok'] for rs in per_pair[k])}/{len(per_pair[k])}" for k in per_pair]
-                          for i, n in enumerate(names)]))
+        table.append([label, len(ms)] + [cell([x[c] for x in ms]) for c in COLS])
+    for m_a, m_b, label in (("q", "q", "B - A, with q"), ("qreg", "qreg", "B - A, with qreg")):
+        a, b = results.get(("base", m_a), []), results.get(("qreg", m_b), [])
+        n = min(len(a), len(b))
+        if n:
+            table.append([label, n] + [cell([b[i][c] - a[i][c] for i in range(n)]) if c in ("IR %", "FMR %", "RR %")
+                                       else "" for c in COLS])
+    n_seeds = {k: len(v) for k, v in per_pair.items()}
+    print(f"{len(pairs)} held-out real pairs (fragment 21 or 34), top-{args.max_matches} learned matches by "
+          f"confidence; seeds {n_seeds}; mean ± std over seeds (population std); {time.perf_counter() - t0:.0f} s\n")
+    print(markdown_table(["method", "seeds"] + COLS, table))
+    print("\nPer pair: IR % (mean over seeds) and registrations with qreg (of seeds):\n")
+    names = [r["name"] for r in ref]
+    print(markdown_table(
+        ["pair", "IR fpfh", "RR fpfh+qreg"] + [f"IR {k}" for k in per_pair] + [f"RR {k}+qreg" for k in per_pair],
+        [[n, f"{100 * ref[i]['ir']:.1f}", int(ref[i]["qreg"]["ok"])]
+         + [f"{100 * np.mean([rs[i]['ir'] for rs in per_pair[k]]):.1f}" for k in per_pair]
+         + [f"{sum(rs[i]['qreg']['ok'] for rs in per_pair[k])}/{len(per_pair[k])}" for k in per_pair]
+         for i, n in enumerate(names)]))
 
 
 if __name__ == "__main__":

@@ -3,6 +3,7 @@ import json
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 torch = pytest.importorskip("torch")
 
@@ -31,7 +32,7 @@ def test_descriptor_rotation_invariance_float64():
     with torch.no_grad():
         f1 = model.describe(geometry(pts, 0.05))
         f2 = model.describe(geometry(pts @ R.T + t, 0.05))
-    assert f1.shape == (len(pts), model.dim) and f1.dtype == torch.float64
+    assert f1.shape == (len(pts), model.out_dim) and f1.dtype == torch.float64
     assert torch.allclose(f1.norm(dim=1), torch.ones(len(pts), dtype=torch.float64))
     assert float((f1 - f2).abs().max()) < 1e-4
 
@@ -103,4 +104,26 @@ def test_learned_correspondences_committed_checkpoint():
     assert corr.dtype == np.int64 and corr.ndim == 2 and corr.shape[1] == 2 and len(corr) > 0
     assert (corr[:, 0] < len(a)).all() and (corr[:, 1] < len(b)).all() and (corr >= 0).all()
     assert scores.shape == (len(corr),) and ((scores > 0) & (scores < 1)).all()
-    assert len(np.unique(corr[:, 0])) == len(corr)  # mutual matches: one per source keypoint
+    assert len(np.unique(corr[:, 0])) == len(corr)  # one match per source keypoint (its best target)
+
+
+def test_fragment_views_ground_truth_maps_source_onto_target():
+    from qreg3d.train import fragment_views
+
+    pts = np.random.default_rng(0).uniform(-1, 1, size=(2000, 3))
+    for name, src, tgt, T in fragment_views("scene/0", pts, 3, np.random.default_rng(1), noise=0.0):
+        moved = src @ T[:3, :3].T + T[:3, 3]
+        d, _ = cKDTree(pts).query(moved)
+        assert d.max() < 1e-9 and name.startswith("scene/0/view")  # every source point is a fragment point
+        assert 0.3 <= (len(src) + len(tgt) - len(pts)) / len(pts) <= 0.81  # the overlap fraction asked for
+        assert np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3)) and np.linalg.det(T[:3, :3]) > 0
+
+
+def test_fpfh_with_oriented_normals_is_rotation_invariant():
+    from qreg3d.learned import fpfh_histograms
+
+    pts = _surface(1500)
+    R, t = _rotation(5), np.array([1.0, 2.0, -0.5])
+    a, b = fpfh_histograms(pts, 0.05), fpfh_histograms(pts @ R.T + t, 0.05)
+    assert a.shape == (len(pts), 99)
+    assert np.median(np.linalg.norm(a - b, axis=1)) < 1e-6  # Open3D's own normal signs: far from it

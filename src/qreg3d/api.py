@@ -186,7 +186,7 @@ def register(source, target, correspondences, *, method: str = "qreg", scores=No
 
 
 def register_clouds(source, target, *, voxel_size: float, method: str = "qreg", features: str = "fpfh",
-                    mutual: bool = True, **kwargs) -> RegistrationResult:
+                    mutual: bool | None = None, **kwargs) -> RegistrationResult:
     """Two raw scans in, pose out: downsample, describe, match, register.
 
     FPFH descriptors (Open3D; or ``features="learned"``: the committed learned matcher, torch) are computed
@@ -198,6 +198,8 @@ def register_clouds(source, target, *, voxel_size: float, method: str = "qreg", 
     Args:
         source (N, 3), target (M, 3): raw clouds (numpy, torch or open3d).  voxel_size: feature voxel, > 0.
         method, **kwargs: as for :func:`register` (``scores`` are the feature-match confidences).
+        mutual: keep only mutual nearest neighbours; None: True for FPFH, False for the learned matcher
+        (which keeps its 1000 most confident matches instead, see :func:`qreg3d.learned.match`).
     Returns:
         RegistrationResult; ``diagnostics["num_matches"]`` is the number of feature matches.
     """
@@ -213,9 +215,10 @@ def register_clouds(source, target, *, voxel_size: float, method: str = "qreg", 
     if features == "learned":  # the committed learned matcher (needs torch; experimental, see README)
         from .learned import learned_correspondences
 
-        src, tgt, corr, scores = learned_correspondences(source, target, voxel_size, mutual=mutual)
+        src, tgt, corr, scores = learned_correspondences(source, target, voxel_size, mutual=bool(mutual))
     else:
-        src, tgt, corr, scores = feats.fpfh_correspondences(source, target, voxel_size, mutual=mutual)
+        src, tgt, corr, scores = feats.fpfh_correspondences(source, target, voxel_size,
+                                                            mutual=True if mutual is None else mutual)
     if len(corr) < 3:
         raise ValueError(f"only {len(corr)} feature matches between the clouds at voxel_size={voxel_size}; "
                          "try a smaller voxel size or mutual=False")

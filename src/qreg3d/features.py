@@ -18,19 +18,41 @@ def _open3d():
     return o3d
 
 
+def orient_normals_by_curvature(points: np.ndarray, normals: np.ndarray, radius: float,
+                                max_neighbours: int = 128) -> np.ndarray:
+    """(N, 3) normals flipped to point to the side the surface bends toward within ``radius``.
+
+    sign of sum_j (p_j - p_i) . n_i over the (at most ``max_neighbours`` nearest) neighbours j of p_i within
+    ``radius``: a local, rotation-invariant sign.  Open3D's estimated normals carry the eigen-solver's
+    coordinate-dependent sign, which makes FPFH change under rotation (docs/design.md).
+    """
+    points = np.asarray(points, dtype=np.float64)
+    d, idx = cKDTree(points).query(points, k=min(max_neighbours, len(points)), distance_upper_bound=radius)
+    found = np.isfinite(d)
+    offsets = np.where(found[..., None], points[np.minimum(idx, len(points) - 1)] - points[:, None], 0.0)
+    side = np.einsum("ij,ij->i", offsets.sum(1), normals)
+    return normals * np.where(side < 0, -1.0, 1.0)[:, None]
+
+
 def fpfh(points: np.ndarray, voxel_size: float, *, normal_radius: float | None = None,
-         feature_radius: float | None = None) -> np.ndarray:
+         feature_radius=None, orient_radius: float | None = None) -> np.ndarray:
     """FPFH descriptors (N, 33) float64 of ``points`` (N, 3), with Open3D.
 
     Normals from 30 neighbours within ``normal_radius`` (default 2 voxels), FPFH from 100 neighbours
-    within ``feature_radius`` (default 5 voxels), the settings of PointDSC / SC2-PCR.
+    within ``feature_radius`` (default 5 voxels), the settings of PointDSC / SC2-PCR.  A sequence of radii
+    gives (N, 33 * len) (the histograms side by side, one set of normals).  ``orient_radius``: orient the
+    normals by :func:`orient_normals_by_curvature` within it first (rotation-invariant FPFH); None keeps
+    Open3D's signs (the settings above).
     """
     o3d = _open3d()
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
     pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=normal_radius or 2 * voxel_size, max_nn=30))
-    f = o3d.pipelines.registration.compute_fpfh_feature(
-        pcd, o3d.geometry.KDTreeSearchParamHybrid(radius=feature_radius or 5 * voxel_size, max_nn=100))
-    return np.asarray(f.data).T.copy()
+    if orient_radius is not None:
+        pcd.normals = o3d.utility.Vector3dVector(
+            orient_normals_by_curvature(np.asarray(pcd.points), np.asarray(pcd.normals), orient_radius))
+    radii = np.atleast_1d(feature_radius if feature_radius is not None else 5 * voxel_size)
+    return np.concatenate([np.asarray(o3d.pipelines.registration.compute_fpfh_feature(
+        pcd, o3d.geometry.KDTreeSearchParamHybrid(radius=float(r), max_nn=100)).data).T for r in radii], axis=1)
 
 
 def match_features(fa: np.ndarray, fb: np.ndarray, *, mutual: bool = True):

@@ -1,11 +1,19 @@
 """A small learned correspondence network ("Q-REG*" experiments, paper section 3.3).
 
-``Matcher``: keypoints are voxel-downsampled points; each gets a rotation-INVARIANT descriptor from its
-k = 32 nearest keypoints: point-pair features relative to the keypoint (distance, |n_i . d|, the absolute
-cosines between the keypoint normal n_i, the neighbour normal n_j and the offset direction; PCA normals, sign
-invariant through absolute values; distances in units of the keypoint voxel), fed to a shared MLP and max
-pooled (PointNet style), then a second such layer over the same neighbourhood that also sees the neighbours'
-first-layer features (a two-ring receptive field); L2-normalised.  Matching head: similarity matrix,
+``Matcher``: keypoints are voxel-downsampled points; each gets a rotation-INVARIANT descriptor from two
+branches, concatenated, mapped by a small MLP head and L2-normalised:
+
+- a PointNet over its k = 32 nearest keypoints: point-pair features relative to the keypoint (distance,
+  |n_i . d|, the absolute cosines between the keypoint normal n_i, the neighbour normal n_j and the offset
+  direction; PCA normals, sign invariant through absolute values; distances in units of the keypoint voxel),
+  a shared MLP, max pooled, then a second such layer over the same neighbourhood that also sees the
+  neighbours' first-layer features (a two-ring receptive field);
+- an MLP over multi-scale FPFH histograms (Open3D; radii ``fpfh_scales`` x voxel, default 3, 5, 8), each
+  33-bin histogram scaled to sum 1 per block and square-rooted (Hellinger embedding), computed with normals
+  oriented by local curvature (:func:`qreg3d.features.orient_normals_by_curvature`, 6 voxels) so that they
+  are rotation invariant.  The histograms reach further (40 cm) than the rings (about 30 cm), which matters
+  on partial scans.  Measured on the 9 held-out pairs before any learning (mutual-NN IR): FPFH at 5 voxels
+  2.7 %, these three scales 3.1 %, the same with oriented normals 6.0 % (docs/design.md).  Matching head: similarity matrix,
 dual-softmax with a learnable temperature, a soft target coordinate per source keypoint (row-softmax-weighted
 average of the target keypoints) and a confidence in (0, 1) (calibrated max of the dual-softmax row).
 
@@ -33,6 +41,9 @@ from .preprocess import voxel_downsample
 CHECKPOINT_DIR = Path(__file__).parent / "checkpoints"
 DEFAULT_CHECKPOINT = CHECKPOINT_DIR / "matcher_qreg.pt"
 NUM_PPF = 5
+FPFH_BINS = 33
+DEFAULT_FPFH_SCALES = (3.0, 5.0, 8.0)
+ORIENT_RADIUS = 6.0  # voxels: normals oriented by curvature within 30 cm at the 5 cm keypoint voxel
 
 __all__ = ["Matcher", "Geometry", "geometry", "point_pair_features", "pca_normals", "matcher_losses",
            "pose_loss_term", "load_matcher", "learned_correspondences", "match"]
@@ -62,24 +73,42 @@ def point_pair_features(points, normals, idx, unit: float) -> np.ndarray:
                      np.abs((nj * u).sum(-1)), np.abs((ni * nj).sum(-1))], axis=-1)
 
 
+def fpfh_histograms(points: np.ndarray, unit: float, scales=DEFAULT_FPFH_SCALES) -> np.ndarray:
+    """(N, 33 * len(scales)) Hellinger-embedded FPFH of ``points`` at radii ``scales`` x ``unit`` (Open3D).
+
+    Each of FPFH's three 11-bin blocks sums to 100 in Open3D: scaled to 1 and square-rooted, so Euclidean
+    distances between descriptors are Hellinger distances between the histograms.
+    """
+    from .features import fpfh
+
+    if not len(scales):
+        return np.zeros((len(points), 0))
+    h = fpfh(points, unit, feature_radius=[s * unit for s in scales], orient_radius=ORIENT_RADIUS * unit)
+    return np.sqrt(np.clip(h, 0, None) / 100.0)
+
+
 @dataclass
 class Geometry:
-    """Fixed (non-learned) inputs of one cloud: keypoints (N, 3), neighbour indices (N, k), features (N, k, 5)."""
+    """Fixed (non-learned) inputs of one cloud: keypoints (N, 3), neighbour indices (N, k), point-pair
+    features (N, k, 5), FPFH histograms (N, 33 * scales)."""
 
     points: np.ndarray
     idx: np.ndarray
     ppf: np.ndarray
+    hist: np.ndarray
 
 
-def geometry(points: np.ndarray, unit: float, k: int = 32, normal_k: int = 16) -> Geometry:
-    """Neighbourhoods (k nearest other keypoints) and point-pair features of keypoints ``points``."""
+def geometry(points: np.ndarray, unit: float, k: int = 32, normal_k: int = 16,
+             fpfh_scales=DEFAULT_FPFH_SCALES) -> Geometry:
+    """Neighbourhoods (k nearest other keypoints), point-pair features and FPFH of keypoints ``points``."""
     points = np.asarray(points, dtype=np.float64)
     tree = cKDTree(points)
     kk = min(k + 1, len(points))
     _, idx = tree.query(points, k=kk)
     idx = idx[:, 1:]  # drop the point itself
     normals = pca_normals(points, normal_k, tree)
-    return Geometry(points, idx.astype(np.int64), point_pair_features(points, normals, idx, unit))
+    return Geometry(points, idx.astype(np.int64), point_pair_features(points, normals, idx, unit),
+                    fpfh_histograms(points, unit, fpfh_scales))
 
 
 # ----------------------------------------------------------------------------- network
@@ -93,25 +122,46 @@ def _mlp(sizes):
 class Matcher(nn.Module):
     """Rotation-invariant keypoint descriptor + dual-softmax matching head (see the module docstring)."""
 
-    def __init__(self, k: int = 32, hidden: int = 64, dim: int = 32, temperature: float = 0.1):
+    def __init__(self, k: int = 32, hidden: int = 64, dim: int = 32, temperature: float = 0.1,
+                 fpfh_scales=DEFAULT_FPFH_SCALES):
         super().__init__()
         self.k, self.hidden, self.dim = k, hidden, dim
+        self.fpfh_scales = tuple(float(s) for s in fpfh_scales)
         h1 = hidden // 2  # the first ring runs on every keypoint: kept narrow (CPU training)
         self.mlp1 = _mlp([NUM_PPF, h1, h1])
         self.mlp2 = _mlp([NUM_PPF + h1, hidden, hidden])
-        self.head = _mlp([h1 + hidden, hidden, dim])
+        nh = FPFH_BINS * len(self.fpfh_scales)
+        self.mlp_hist = _mlp([nh, 2 * hidden, hidden]) if nh else None
+        self.head = _mlp([h1 + hidden + (hidden if nh else 0), 2 * hidden, dim])
+        # Residual path: a learned linear metric on the histograms, initialised to the identity, so training
+        # starts from the FPFH matcher's quality (a random head alone lost to its own input: IR 3.4 % vs 6.0 %
+        # after 800 steps, docs/design.md); the learned embedding is mixed in with a learned weight.
+        self.hist_proj = nn.Linear(nh, nh, bias=False) if nh else None
+        if nh:
+            nn.init.eye_(self.hist_proj.weight)
+        self.log_mix = nn.Parameter(torch.tensor(math.log(0.5)))
+        self.out_dim = dim + nh
         self.log_temperature = nn.Parameter(torch.tensor(math.log(temperature)))
         self.score_a = nn.Parameter(torch.tensor(2.0))  # confidence = sigmoid(a * log(max P) + b)
         self.score_b = nn.Parameter(torch.tensor(2.0))
 
     def config(self) -> dict:
-        return {"k": self.k, "hidden": self.hidden, "dim": self.dim}
+        return {"k": self.k, "hidden": self.hidden, "dim": self.dim, "fpfh_scales": list(self.fpfh_scales)}
+
+    def geometry(self, points: np.ndarray, unit: float) -> Geometry:
+        """The fixed inputs this model reads (:func:`geometry` with its k and FPFH scales)."""
+        return geometry(points, unit, self.k, fpfh_scales=self.fpfh_scales)
 
     def describe(self, geo: Geometry, subset=None) -> torch.Tensor:
-        """L2-normalised descriptors (len(subset) or N, dim) of the keypoints of ``geo``."""
+        """L2-normalised descriptors (len(subset) or N, out_dim) of the keypoints of ``geo``.
+
+        out_dim = dim (learned embedding) + 33 * len(fpfh_scales) (learned linear metric on the histograms).
+        """
         p = next(self.parameters())
         ppf = torch.as_tensor(geo.ppf, dtype=p.dtype, device=p.device)
         idx = torch.as_tensor(geo.idx, device=p.device)
+        hist = torch.as_tensor(geo.hist if subset is None else geo.hist[np.asarray(subset)], dtype=p.dtype,
+                               device=p.device)
         if subset is not None:  # first ring only where needed: the subset and its neighbours
             subset = np.asarray(subset)
             need, inv = np.unique(np.concatenate([subset, geo.idx[subset].ravel()]), return_inverse=True)
@@ -123,7 +173,12 @@ class Matcher(nn.Module):
             h1 = F.relu(self.mlp1(ppf)).amax(1)  # (N, hidden / 2): one ring
             h1_self, h1_nb = h1, h1[idx]
         h2 = F.relu(self.mlp2(torch.cat([ppf, h1_nb], -1))).amax(1)  # two rings
-        return F.normalize(self.head(torch.cat([h1_self, h2], -1)), dim=-1)
+        parts = [h1_self, h2] + ([F.relu(self.mlp_hist(hist))] if self.mlp_hist is not None else [])
+        learned = F.normalize(self.head(torch.cat(parts, -1)), dim=-1)
+        if self.hist_proj is None:
+            return learned
+        metric = F.normalize(self.hist_proj(hist), dim=-1)
+        return F.normalize(torch.cat([metric, self.log_mix.exp() * learned], -1), dim=-1)
 
     def match(self, fs: torch.Tensor, ft: torch.Tensor, target_points: torch.Tensor) -> dict:
         """Dual-softmax matching of descriptors fs (N, D) to ft (M, D); target_points (M, 3).
@@ -198,19 +253,26 @@ def load_matcher(checkpoint=None) -> Matcher:
     blob = torch.load(path, map_location="cpu", weights_only=False)
     cfg = blob.get("config", {})
     model_cfg = cfg.get("model", cfg) if isinstance(cfg, dict) else {}
-    model = Matcher(**{k: model_cfg[k] for k in ("k", "hidden", "dim") if k in model_cfg})
+    model = Matcher(**{k: model_cfg[k] for k in ("k", "hidden", "dim", "fpfh_scales") if k in model_cfg})
     model.load_state_dict(blob["state_dict"] if "state_dict" in blob else blob["model"])
     return model.eval()
 
 
+MAX_MATCHES = 1000
+
+
 @torch.no_grad()
-def match(model: Matcher, src: np.ndarray, tgt: np.ndarray, voxel_size: float, *, mutual: bool = True,
-          max_matches: int | None = 2000):
+def match(model: Matcher, src: np.ndarray, tgt: np.ndarray, voxel_size: float, *, mutual: bool = False,
+          max_matches: int | None = MAX_MATCHES):
     """Match keypoints src (N, 3), tgt (M, 3) (already downsampled at ``voxel_size``).
+
+    Every source keypoint's best target (dual-softmax argmax; ``mutual``: only mutual ones), then the
+    ``max_matches`` most confident.  The confidence decides: on the held-out pairs (an 800-step model) top-1000
+    by confidence gave IR 11.3 % vs 5.6 % for all mutual matches, top-500 14.2 % (docs/design.md).
 
     Returns corr (K, 2) int64, scores (K,) float64, sorted by decreasing score; at most ``max_matches``.
     """
-    gs, gt = geometry(src, voxel_size, model.k), geometry(tgt, voxel_size, model.k)
+    gs, gt = model.geometry(src, voxel_size), model.geometry(tgt, voxel_size)
     fs, ft = model.describe(gs), model.describe(gt)
     out = model.match(fs, ft, torch.as_tensor(tgt, dtype=fs.dtype))
     j = out["j"]
@@ -225,9 +287,10 @@ def match(model: Matcher, src: np.ndarray, tgt: np.ndarray, voxel_size: float, *
     return corr, score[order].numpy().astype(np.float64)
 
 
-def learned_correspondences(source, target, voxel_size: float, checkpoint=None, *, mutual: bool = True,
-                            max_matches: int | None = 2000, model: Matcher | None = None):
-    """Voxel-downsample both clouds, describe with the learned matcher and match (top-K mutual matches).
+def learned_correspondences(source, target, voxel_size: float, checkpoint=None, *, mutual: bool = False,
+                            max_matches: int | None = MAX_MATCHES, model: Matcher | None = None):
+    """Voxel-downsample both clouds, describe with the learned matcher and match (:func:`match`: the top
+    ``max_matches`` by confidence).
 
     Args: source (N, 3), target (M, 3) raw clouds; voxel_size: keypoint voxel (5 cm for rooms / 3DMatch);
         checkpoint: path (None: the committed ``checkpoints/matcher_qreg.pt``); model: an already loaded one.

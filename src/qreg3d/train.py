@@ -26,21 +26,35 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
-from .learned import Matcher, geometry, match, matcher_losses, pose_loss_term
+from .learned import DEFAULT_FPFH_SCALES, MAX_MATCHES, Matcher, geometry, match, matcher_losses, pose_loss_term
 from .preprocess import voxel_downsample
 
 DEFAULTS = {
     "name": "matcher", "seed": 0, "steps": 600, "lr": 2e-3, "weight_decay": 0.0, "grad_clip": 5.0,
     "voxel_size": 0.05, "dense_voxel": 0.025,
-    "model": {"k": 32, "hidden": 64, "dim": 32},
+    "model": {"k": 32, "hidden": 64, "dim": 32, "fpfh_scales": list(DEFAULT_FPFH_SCALES)},
     "data": {"synthetic_room": 12, "synthetic_seed": 1000, "synthetic_overlaps": [0.3, 0.9],
-             "real_root": "/work/shared/data/3dmatch", "real": True, "holdout_fragments": [21, 34]},
+             "fragment_views": 0, "views_seed": 0,
+             "real_root": None, "real": True, "holdout_fragments": [21, 34]},
     "num_source": 512, "num_target": 768, "positive_radius": 1.5,
     "conf_weight": 1.0, "lambda_pose": 0.0, "pose_start": 0, "pose_num": 128, "pose_k": 32, "gamma": 0.2,
     "pose_kind": "l1",
     "log_every": 25, "save_every": 100, "val_every": 0, "val_pairs": 0, "val_method": "qreg", "threads": 1,
+    "cache_dir": None,
 }
 THRESHOLD = 0.075  # inlier threshold of the registration (3 x the 2.5 cm dense voxel, benchmarks/real_pairs.py)
+
+
+def default_real_root() -> Path:
+    """$QREG3D_DATA/3dmatch, else shared/data/3dmatch beside the checkout (or beside the working directory)."""
+    import os
+
+    if "QREG3D_DATA" in os.environ:
+        return Path(os.environ["QREG3D_DATA"]) / "3dmatch"
+    for base in (Path(__file__).resolve().parents[3], Path.cwd().resolve().parent):
+        if (base / "shared" / "data" / "3dmatch").exists():
+            return base / "shared" / "data" / "3dmatch"
+    return Path.cwd().resolve().parent / "shared" / "data" / "3dmatch"
 
 
 def _merge(base, over):
@@ -59,10 +73,11 @@ def load_config(path=None, **overrides) -> dict:
 class PairData:
     """One registration pair, preprocessed once: keypoint geometry, dense clouds, GT nearest neighbours."""
 
-    def __init__(self, name, source, target, T, voxel, dense_voxel, k, positive_radius):
+    def __init__(self, name, source, target, T, voxel, dense_voxel, model_cfg, positive_radius):
         self.name, self.T = name, np.asarray(T, dtype=np.float64)
         src_kp, tgt_kp = voxel_downsample(source, voxel), voxel_downsample(target, voxel)
-        self.gs, self.gt = geometry(src_kp, voxel, k), geometry(tgt_kp, voxel, k)
+        kw = {"k": model_cfg["k"], "fpfh_scales": model_cfg["fpfh_scales"]}
+        self.gs, self.gt = geometry(src_kp, voxel, **kw), geometry(tgt_kp, voxel, **kw)
         self.dense_s, self.dense_t = voxel_downsample(source, dense_voxel), voxel_downsample(target, dense_voxel)
         self.source, self.target = source, target
         self.moved = src_kp @ self.T[:3, :3].T + self.T[:3, 3]
@@ -87,51 +102,136 @@ def _fragments(name):
 
 
 def real_pairs(root, holdout_fragments, held_out: bool, dense_voxel=0.025):
-    """(name, source, target, T) of the real 3DMatch pairs: the held-out ones or the training ones."""
+    """(name, source, target, T) of the real 3DMatch pairs: the held-out ones or the training ones.
+
+    root: the shared 3dmatch folder (None: :func:`default_real_root`); [] where it does not exist.
+    """
     from .data.threedmatch import load_fragment_pairs
 
-    if root is None or not Path(root).exists():
+    root = default_real_root() if root is None else root
+    if not Path(root).exists():
         return []
     hold = set(holdout_fragments)
     return [p for p in load_fragment_pairs(root, voxel_size=dense_voxel)
             if bool(_fragments(p.name) & hold) == held_out]
 
 
+def fragment_views(name, points, n, rng, overlaps=(0.3, 0.8), noise=0.003):
+    """``n`` self-supervised pairs (name, source, target, T) cut from ONE real fragment (N, 3).
+
+    Each pair: a random direction u; the target keeps the points lowest along u, the source the highest,
+    overlapping in a slab holding a fraction ``overlap`` ~ U(overlaps) of the points (partial overlap, as
+    real pairs); the source is then moved by a random rigid motion (uniform rotation, 1 m translation) and
+    both get independent 3 mm Gaussian noise, so keypoints differ between the two (new voxel grid). T maps
+    source -> target.  Real geometry (sensor noise, clutter) beyond the few real pairs of the training split.
+    """
+    from scipy.spatial.transform import Rotation
+
+    out = []
+    for i in range(n):
+        u = rng.normal(size=3)
+        u /= np.linalg.norm(u)
+        order = np.argsort(points @ u)
+        ov = rng.uniform(*overlaps)
+        keep = int(len(points) * (1 + ov) / 2)  # each side keeps (1 + ov) / 2: the two share ov
+        tgt, src = points[order[:keep]], points[order[-keep:]]
+        R = Rotation.random(random_state=rng.integers(2**31)).as_matrix()
+        t = rng.normal(scale=1.0, size=3)
+        src = (src - t) @ R  # src_new = R^T (src - t): so T = (R, t) maps it back onto the target frame
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = R, t
+        src = src + rng.normal(scale=noise, size=src.shape)
+        tgt = tgt + rng.normal(scale=noise, size=tgt.shape)
+        out.append((f"{name}/view{i}", src, tgt, T))
+    return out
+
+
+def _data_key(cfg) -> str:
+    """Hash of everything the preprocessed training pairs depend on (not the seed, not the losses)."""
+    import hashlib
+
+    keys = {"data": cfg["data"], "voxel_size": cfg["voxel_size"], "dense_voxel": cfg["dense_voxel"],
+            "k": cfg["model"]["k"], "fpfh_scales": cfg["model"]["fpfh_scales"],
+            "positive_radius": cfg["positive_radius"], "root": str(cfg["data"]["real_root"] or default_real_root()),
+            "version": 2}
+    return hashlib.sha1(json.dumps(keys, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def load_training_data(cfg, log=print) -> list[PairData]:
+    """:func:`build_training_data`, cached in ``cfg["cache_dir"]`` (None: no cache) under a config hash:
+    the preprocessing (FPFH at three radii, neighbourhoods, GT neighbours) of 50 pairs takes minutes and is
+    the same for every seed and both configurations."""
+    import pickle
+
+    if not cfg.get("cache_dir"):
+        return build_training_data(cfg)
+    path = Path(cfg["cache_dir"]).expanduser() / f"train-data-{_data_key(cfg)}.pkl"
+    if path.exists():
+        log(f"training data from cache {path}")
+        return pickle.loads(path.read_bytes())
+    data = build_training_data(cfg)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(f".tmp{np.random.default_rng().integers(1 << 30)}")
+    tmp.write_bytes(pickle.dumps(data))
+    tmp.replace(path)  # atomic: two trainings starting together never read half a file
+    return data
+
+
 def build_training_data(cfg) -> list[PairData]:
     from .data.synthetic import scan_pairs
 
     d, out = cfg["data"], []
-    args = (cfg["voxel_size"], cfg["dense_voxel"], cfg["model"]["k"], cfg["positive_radius"])
+    args = (cfg["voxel_size"], cfg["dense_voxel"], cfg["model"], cfg["positive_radius"])
     if d["synthetic_room"]:
         for sp in scan_pairs(d["synthetic_room"], "room", overlaps=tuple(d["synthetic_overlaps"]),
                              seed=d["synthetic_seed"]):
             out.append(PairData(sp.name, sp.source, sp.target, sp.transformation, *args))
     if d["real"]:
-        for p in real_pairs(d["real_root"], d["holdout_fragments"], held_out=False, dense_voxel=cfg["dense_voxel"]):
+        train_pairs = real_pairs(d["real_root"], d["holdout_fragments"], held_out=False,
+                                 dense_voxel=cfg["dense_voxel"])
+        for p in train_pairs:
             out.append(PairData(p.name, p.source, p.target, p.transformation, *args))
+        if d.get("fragment_views"):  # every fragment of the training split, once (never a held-out one)
+            fragments = {}
+            for p in train_pairs:
+                scene, ids = p.name.rsplit("/", 1)
+                i, j = ids.split("-")
+                fragments.setdefault(f"{scene}/{i}", p.target)
+                fragments.setdefault(f"{scene}/{j}", p.source)
+            vrng = np.random.default_rng(d.get("views_seed", 0))
+            for name in sorted(fragments):
+                for v in fragment_views(name, fragments[name], d["fragment_views"], vrng):
+                    out.append(PairData(*v, *args))
     if not out:
         raise RuntimeError("no training pairs (synthetic_room = 0 and no real data found)")
     return out
 
 
 # ----------------------------------------------------------------------------- evaluation
-def evaluate(model, pairs, voxel=0.05, dense_voxel=0.025, methods=("qreg",), seed=0, max_matches=2000,
-             return_rows=False):
-    """IR / FMR / RR (+ RRE, RTE, RMSE) of the matcher on real pairs (objects with name, source, target,
+def evaluate(model, pairs, voxel=0.05, dense_voxel=0.025, methods=("qreg",), seed=0, max_matches=MAX_MATCHES,
+             mutual=False, return_rows=False):
+    """IR / FMR / RR (+ RRE, RTE, RMSE) of a matcher on real pairs (objects with name, source, target,
     transformation), one registration per method in ``methods`` (``qreg3d.register`` names).
 
-    Registration as ``register_clouds``: matches of the ``voxel`` keypoints given as coordinates, local
-    surfaces in the ``dense_voxel`` clouds, inlier threshold 7.5 cm; RR: RMSE of the GT correspondences
-    (dense source points with a GT neighbour within 3.75 cm) < 0.2 m.
+    model: a :class:`~qreg3d.learned.Matcher` (matched by :func:`~qreg3d.learned.match` with ``mutual`` and
+    ``max_matches``), or any callable ``(src_kp (N, 3), tgt_kp (M, 3), voxel) -> (corr (K, 2), scores (K,))``
+    (e.g. FPFH, for a reference row).  Registration as ``register_clouds``: matches of the ``voxel``
+    keypoints given as coordinates, local surfaces in the ``dense_voxel`` clouds, inlier threshold 7.5 cm;
+    RR: RMSE of the GT correspondences (dense source points with a GT neighbour within 3.75 cm) < 0.2 m.
     """
     import qreg3d
     from .metrics import inlier_ratio, pose_errors
 
+    if isinstance(model, Matcher):
+        model.eval()
+        net = model
+
+        def model(a, b, v):
+            return match(net, a, b, v, mutual=mutual, max_matches=max_matches)
     rows = []
-    model.eval()
     for i, pr in enumerate(pairs):
         src, tgt = voxel_downsample(pr.source, voxel), voxel_downsample(pr.target, voxel)
-        corr, scores = match(model, src, tgt, voxel, max_matches=max_matches)
+        corr, scores = model(src, tgt, voxel)
         p, q = src[corr[:, 0]], tgt[corr[:, 1]]
         T = pr.transformation
         ds, dt = voxel_downsample(pr.source, dense_voxel), voxel_downsample(pr.target, dense_voxel)
@@ -183,7 +283,7 @@ def train(cfg, out_dir, resume=False, log=print):
         torch.set_rng_state(ck["torch_rng"])
         log(f"resumed from {last} at step {step}")
     t0 = time.perf_counter()
-    data = build_training_data(cfg)
+    data = load_training_data(cfg, log)
     val = []
     if cfg["val_every"] and cfg["val_pairs"]:
         val = real_pairs(cfg["data"]["real_root"], cfg["data"]["holdout_fragments"], True,
@@ -196,10 +296,11 @@ def train(cfg, out_dir, resume=False, log=print):
                     "numpy_rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state()}, last)
 
     try:
-        from tqdm import tqdm  # optional
-        bar = tqdm(total=cfg["steps"], initial=step, file=sys.stdout)
+        from tqdm import tqdm  # the torch extra installs it; without it: log lines only
+        bar = tqdm(total=cfg["steps"], initial=step, file=sys.stderr, desc=cfg["name"], dynamic_ncols=True)
+        write = bar.write if log is print else log  # log lines above the bar, not through it
     except ImportError:
-        bar = None
+        bar, write = None, log
     t_train, acc = time.perf_counter(), {}
     while step < cfg["steps"]:
         model.train()
@@ -237,13 +338,13 @@ def train(cfg, out_dir, resume=False, log=print):
             rec = {"step": step, "time": round(time.perf_counter() - t_train, 1),
                    **{k: round(float(np.mean(v)), 4) for k, v in acc.items()}}
             acc = {}
-            log(json.dumps(rec))
+            write(json.dumps(rec))
             logf.write(json.dumps(rec) + "\n")
             logf.flush()
         if val and step % cfg["val_every"] == 0:
             s = evaluate(model, val, cfg["voxel_size"], cfg["dense_voxel"], (cfg["val_method"],))
             rec = {"step": step, "val": s}
-            log(json.dumps(rec))
+            write(json.dumps(rec))
             logf.write(json.dumps(rec) + "\n")
             logf.flush()
         if step % cfg["save_every"] == 0 or step == cfg["steps"]:
