@@ -10,13 +10,14 @@ RRE / RTE: medians over registered pairs; mean RRE / RTE / RMSE over all pairs. 
 +- population standard deviation over the seeds (one checkpoint per seed); "B - A" rows: per-seed differences
 (seed s of B minus seed s of A), mean +- std.
 
-    python benchmarks/learned_matcher.py --runs runs   # folders base-s*/model.pt and qreg-s*/model.pt
+    python benchmarks/learned_matcher.py --runs runs   # folders base-s*/, qreg-s*/ (qreg05-s*/) with model.pt
     python benchmarks/learned_matcher.py               # the committed src/qreg3d/checkpoints/*.pt
 """
 from __future__ import annotations
 
 import argparse
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -27,17 +28,28 @@ from qreg3d.features import fpfh, match_features
 from qreg3d.learned import CHECKPOINT_DIR, MAX_MATCHES, load_matcher
 from qreg3d.train import evaluate, real_pairs
 
-# (label, checkpoint kind, registration method)
+# (label, checkpoint kind, registration method); kind "qreg05" (configs/matcher_qreg_gamma05.json: L_pose with
+# gamma = 0.5 m) only where --runs holds qreg05-s*/model.pt
 ROWS = [("matcher(A) + ransac-50k", "base", "ransac-50k"), ("matcher(A) + q", "base", "q"),
         ("matcher(A) + qreg", "base", "qreg"), ("matcher(B) + q (QT)", "qreg", "q"),
-        ("matcher(B) + qreg (QTL = Q-REG*)", "qreg", "qreg")]
+        ("matcher(B) + qreg (QTL = Q-REG*)", "qreg", "qreg"), ("matcher(B') + q (QT, gamma 0.5 m)", "qreg05", "q"),
+        ("matcher(B') + qreg (QTL, gamma 0.5 m)", "qreg05", "qreg")]
+KINDS = ("base", "qreg", "qreg05")
 COLS = ["IR %", "FMR %", "RR %", "RRE deg", "RTE cm", "mean RRE", "mean RTE cm", "mean RMSE cm"]
 
 
 def checkpoints(runs, kind):
     if runs is None:
-        return [CHECKPOINT_DIR / f"matcher_{kind}.pt"]
+        return [p for p in [CHECKPOINT_DIR / f"matcher_{kind}.pt"] if p.exists()]
     return sorted(Path(runs).glob(f"{kind}-s*/model.pt"))
+
+
+def evaluate_checkpoint(job):
+    """(rows of :func:`qreg3d.train.evaluate`) for one checkpoint; a process-pool job."""
+    ck, methods, max_matches, pair_limit = job
+    torch.set_num_threads(1)
+    pairs = real_pairs(require_data("3dmatch"), [21, 34], held_out=True)[:pair_limit]
+    return evaluate(load_matcher(ck), pairs, methods=methods, max_matches=max_matches, return_rows=True)[1]
 
 
 def metrics(rows, method):
@@ -56,6 +68,15 @@ def cell(values):
     return "-" if not len(v) else f"{v.mean():.1f} ± {v.std():.1f}" if len(v) > 1 else f"{v.mean():.1f}"
 
 
+def diff_row(label, a, b):
+    """Per-seed differences b - a of IR / FMR / RR (seed i of b against seed i of a); [] without seeds."""
+    n = min(len(a), len(b))
+    if not n:
+        return []
+    return [[label, n] + [cell([b[i][c] - a[i][c] for i in range(n)]) if c in ("IR %", "FMR %", "RR %") else ""
+                          for c in COLS]]
+
+
 def fpfh_matcher(src, tgt, voxel):
     return match_features(fpfh(src, voxel), fpfh(tgt, voxel), mutual=True)
 
@@ -64,32 +85,30 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", default=None, help="folder with base-s*/model.pt and qreg-s*/model.pt")
     ap.add_argument("--pairs", type=int, default=None, help="only the first N held-out pairs")
-    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--workers", type=int, default=2, help="checkpoints evaluated in parallel processes")
     ap.add_argument("--max-matches", type=int, default=MAX_MATCHES)
     args = ap.parse_args()
-    torch.set_num_threads(args.threads)
+    torch.set_num_threads(1)
     pairs = real_pairs(require_data("3dmatch"), [21, 34], held_out=True)[:args.pairs]
     t0 = time.perf_counter()
     _, ref = evaluate(fpfh_matcher, pairs, methods=("qreg",), return_rows=True)
     results, per_pair = {}, {}  # (kind, method) -> per-seed metrics; kind -> per-seed rows
-    for kind in ("base", "qreg"):
-        methods = sorted({m for _, k, m in ROWS if k == kind})
-        for ck in checkpoints(args.runs, kind):
-            _, rows = evaluate(load_matcher(ck), pairs, methods=methods, max_matches=args.max_matches,
-                               return_rows=True)
+    jobs = [(kind, (ck, sorted({m for _, k, m in ROWS if k == kind}), args.max_matches, args.pairs))
+            for kind in KINDS for ck in checkpoints(args.runs, kind)]
+    with ProcessPoolExecutor(max(1, args.workers)) as pool:  # results in job order: independent of workers
+        for (kind, (_, methods, _, _)), rows in zip(jobs, pool.map(evaluate_checkpoint, [j for _, j in jobs])):
             for m in methods:
                 results.setdefault((kind, m), []).append(metrics(rows, m))
             per_pair.setdefault(kind, []).append(rows)
     table = [["FPFH (Open3D, mutual) + qreg", "-"] + [cell([metrics(ref, "qreg")[c]]) for c in COLS]]
     for label, kind, m in ROWS:
         ms = results.get((kind, m), [])
-        table.append([label, len(ms)] + [cell([x[c] for x in ms]) for c in COLS])
-    for m_a, m_b, label in (("q", "q", "B - A, with q"), ("qreg", "qreg", "B - A, with qreg")):
-        a, b = results.get(("base", m_a), []), results.get(("qreg", m_b), [])
-        n = min(len(a), len(b))
-        if n:
-            table.append([label, n] + [cell([b[i][c] - a[i][c] for i in range(n)]) if c in ("IR %", "FMR %", "RR %")
-                                       else "" for c in COLS])
+        if ms or kind != "qreg05":
+            table.append([label, len(ms)] + [cell([x[c] for x in ms]) for c in COLS])
+    for kind, name in (("qreg", "B"), ("qreg05", "B'")):
+        for m in ("q", "qreg"):
+            a, b = results.get(("base", m), []), results.get((kind, m), [])
+            table += diff_row(f"{name} - A, with {m}", a, b)
     n_seeds = {k: len(v) for k, v in per_pair.items()}
     print(f"{len(pairs)} held-out real pairs (fragment 21 or 34), top-{args.max_matches} learned matches by "
           f"confidence; seeds {n_seeds}; mean ± std over seeds (population std); {time.perf_counter() - t0:.0f} s\n")

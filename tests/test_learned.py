@@ -127,3 +127,30 @@ def test_fpfh_with_oriented_normals_is_rotation_invariant():
     a, b = fpfh_histograms(pts, 0.05), fpfh_histograms(pts @ R.T + t, 0.05)
     assert a.shape == (len(pts), 99)
     assert np.median(np.linalg.norm(a - b, axis=1)) < 1e-6  # Open3D's own normal signs: far from it
+
+
+def test_bad_checkpoints_are_named(tmp_path):
+    from qreg3d.learned import load_matcher
+
+    with pytest.raises(FileNotFoundError, match="not found"):
+        load_matcher(tmp_path / "missing.pt")
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a torch file")
+    with pytest.raises(ValueError, match="not a qreg3d matcher checkpoint"):
+        load_matcher(junk)
+
+
+def test_cli_register_with_the_learned_matcher(tmp_path, capsys):
+    from qreg3d.cli import main
+    from qreg3d.data.io import write_points
+
+    src, tgt, T = _toy_pair()
+    write_points(tmp_path / "s.npy", src)
+    write_points(tmp_path / "t.npy", tgt)
+    out = tmp_path / "T.txt"
+    assert main(["register", str(tmp_path / "s.npy"), str(tmp_path / "t.npy"), "--voxel-size", "0.05",
+                 "--features", "learned", "--output", str(out)]) == 0
+    assert np.loadtxt(out).shape == (4, 4)
+    assert main(["register", str(tmp_path / "s.npy"), str(tmp_path / "t.npy"), "--voxel-size", "0.05",
+                 "--features", "learned", "--checkpoint", str(tmp_path / "nope.pt")]) == 2
+    assert "nope.pt" in capsys.readouterr().err

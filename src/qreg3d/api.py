@@ -186,7 +186,7 @@ def register(source, target, correspondences, *, method: str = "qreg", scores=No
 
 
 def register_clouds(source, target, *, voxel_size: float, method: str = "qreg", features: str = "fpfh",
-                    mutual: bool | None = None, **kwargs) -> RegistrationResult:
+                    mutual: bool | None = None, checkpoint=None, **kwargs) -> RegistrationResult:
     """Two raw scans in, pose out: downsample, describe, match, register.
 
     FPFH descriptors (Open3D; or ``features="learned"``: the committed learned matcher, torch) are computed
@@ -200,6 +200,7 @@ def register_clouds(source, target, *, voxel_size: float, method: str = "qreg", 
         method, **kwargs: as for :func:`register` (``scores`` are the feature-match confidences).
         mutual: keep only mutual nearest neighbours; None: True for FPFH, False for the learned matcher
         (which keeps its 1000 most confident matches instead, see :func:`qreg3d.learned.match`).
+        checkpoint: ``features="learned"``: a trained model (path; None: the committed Q-REG* checkpoint).
     Returns:
         RegistrationResult; ``diagnostics["num_matches"]`` is the number of feature matches.
     """
@@ -208,6 +209,8 @@ def register_clouds(source, target, *, voxel_size: float, method: str = "qreg", 
 
     if features not in ("fpfh", "learned"):
         raise ValueError(f"unknown features {features!r}; available: 'fpfh', 'learned'")
+    if checkpoint is not None and features != "learned":
+        raise ValueError("checkpoint= is for features='learned'")
     if not (isinstance(voxel_size, (int, float)) and np.isfinite(voxel_size) and voxel_size > 0):
         raise ValueError(f"voxel_size must be a positive number, got {voxel_size!r}")
     source, target = as_points(source, "source"), as_points(target, "target")
@@ -215,7 +218,8 @@ def register_clouds(source, target, *, voxel_size: float, method: str = "qreg", 
     if features == "learned":  # the committed learned matcher (needs torch; experimental, see README)
         from .learned import learned_correspondences
 
-        src, tgt, corr, scores = learned_correspondences(source, target, voxel_size, mutual=bool(mutual))
+        src, tgt, corr, scores = learned_correspondences(source, target, voxel_size, checkpoint,
+                                                         mutual=bool(mutual))
     else:
         src, tgt, corr, scores = feats.fpfh_correspondences(source, target, voxel_size,
                                                             mutual=True if mutual is None else mutual)

@@ -61,7 +61,8 @@ def _register(args) -> int:
         if args.voxel_size is None:
             raise ValueError("give --correspondences FILE ((K, 2) indices or (K, 6) coordinates), or --voxel-size "
                              "to compute FPFH matches")
-        res = api.register_clouds(source, target, voxel_size=args.voxel_size, **common)
+        res = api.register_clouds(source, target, voxel_size=args.voxel_size, features=args.features,
+                                  checkpoint=args.checkpoint, **common)
         return _write_result(args, res, res.diagnostics["num_matches"])
     c = read_correspondences(args.correspondences)
     corr = (c[:, :3], c[:, 3:]) if c.shape[1] == 6 else c
@@ -125,6 +126,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--scores", help="optional (K,) match confidences (.npy or text)")
     r.add_argument("--voxel-size", type=float, help="without --correspondences: FPFH matches at this voxel size "
                    "(needs Open3D)")
+    r.add_argument("--features", default="fpfh", choices=["fpfh", "learned"],
+                   help="with --voxel-size: FPFH (Open3D) or the learned matcher (torch)")
+    r.add_argument("--checkpoint", default=None, help="--features learned: a trained model.pt (default: the "
+                   "committed checkpoints/matcher_qreg.pt)")
     r.add_argument("--method", "-m", default="qreg", choices=methods())
     r.add_argument("--threshold", type=float, default=None, help="inlier threshold (default: 5 x median point spacing)")
     r.add_argument("--k", type=int, default=50, help="neighbours per local quadric")

@@ -5,7 +5,7 @@ Array-API code (numpy for inference, torch for gradients).
 from __future__ import annotations
 
 import numpy as np
-from array_api_compat import array_namespace
+from array_api_compat import array_namespace, device
 
 # Sign patterns S with det(S) = +1: with proper frames V_p, V_q, R = V_q S V_p^T is a rotation exactly
 # for these four (eigenvector signs are only defined up to +-1 per axis).
@@ -29,7 +29,7 @@ def hypotheses_from_frames(p, q, axes_p, axes_q, signs=None):
     xp = array_namespace(p, axes_p)
     if signs is None:
         signs = PROPER_SIGNS[:1]
-    S = xp.asarray(signs, dtype=axes_p.dtype)
+    S = xp.asarray(signs, dtype=axes_p.dtype, device=device(axes_p))
     K, n = axes_p.shape[0], S.shape[0]
     # (K, S, 3, 3): V_q diag(s) V_p^T
     R = xp.matmul(axes_q[:, None, :, :] * S[None, :, None, :], xp.matrix_transpose(axes_p)[:, None, :, :])

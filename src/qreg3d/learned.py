@@ -250,11 +250,16 @@ def load_matcher(checkpoint=None) -> Matcher:
     Accepts exported files ({"state_dict", "config"}) and trainer checkpoints ({"model", "config", ...}).
     """
     path = Path(checkpoint) if checkpoint is not None else DEFAULT_CHECKPOINT
-    blob = torch.load(path, map_location="cpu", weights_only=False)
-    cfg = blob.get("config", {})
-    model_cfg = cfg.get("model", cfg) if isinstance(cfg, dict) else {}
-    model = Matcher(**{k: model_cfg[k] for k in ("k", "hidden", "dim", "fpfh_scales") if k in model_cfg})
-    model.load_state_dict(blob["state_dict"] if "state_dict" in blob else blob["model"])
+    if not path.is_file():
+        raise FileNotFoundError(f"matcher checkpoint {path} not found")
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=False)
+        cfg = blob.get("config", {})
+        model_cfg = cfg.get("model", cfg) if isinstance(cfg, dict) else {}
+        model = Matcher(**{k: model_cfg[k] for k in ("k", "hidden", "dim", "fpfh_scales") if k in model_cfg})
+        model.load_state_dict(blob["state_dict"] if "state_dict" in blob else blob["model"])
+    except Exception as e:  # not a torch file, not a matcher, or one of another architecture
+        raise ValueError(f"{path}: not a qreg3d matcher checkpoint ({type(e).__name__}: {str(e)[:200]})") from None
     return model.eval()
 
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from array_api_compat import array_namespace
+from array_api_compat import array_namespace, device
 
 from .scoring import squared_residuals, truncated_cost
 
@@ -23,7 +23,8 @@ def kabsch(p, q, weights=None):
         R (..., 3, 3) proper rotation, t (..., 3).
     """
     xp = array_namespace(p, q)
-    w = xp.ones(p.shape[:-1], dtype=p.dtype) if weights is None else xp.asarray(weights, dtype=p.dtype)
+    w = (xp.ones(p.shape[:-1], dtype=p.dtype, device=device(p)) if weights is None
+         else xp.asarray(weights, dtype=p.dtype, device=device(p)))
     w = w / xp.sum(w, axis=-1, keepdims=True)
     mp = xp.sum(w[..., None] * p, axis=-2)
     mq = xp.sum(w[..., None] * q, axis=-2)

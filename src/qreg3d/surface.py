@@ -24,7 +24,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from array_api_compat import array_namespace
+from array_api_compat import array_namespace, device
 from scipy.spatial import cKDTree
 
 
@@ -91,7 +91,7 @@ def fit_local_quadrics(patches, centres, ridge: float = 1e-14) -> Quadrics:
     rhs = xp.matmul(design_t, d[..., None])  # (K, 8, 1)
     col = xp.sqrt(xp.linalg.diagonal(normal) + 1e-30)  # inside the sqrt: finite gradients for zero columns
     normal = normal / (col[:, :, None] * col[:, None, :])
-    eye = xp.eye(8, dtype=normal.dtype)
+    eye = xp.eye(8, dtype=normal.dtype, device=device(normal))  # same device as the data (CUDA)
     w = xp.linalg.solve(normal + ridge * eye, rhs / col[:, :, None])[..., 0] / col
     A1, B1, D, E, F = w[:, 0], w[:, 1], w[:, 2], w[:, 3], w[:, 4]
     A, B, C = A1 + B1 - 1, A1 - 2 * B1 - 1, -2 * A1 + B1 - 1  # inverse of A', B' in eq. 6
@@ -162,7 +162,7 @@ def orient_axes_by_moments(axes, patches, centres):
     conf = xp.abs(m3) / (m2 ** 1.5 + 1e-30)
     det = xp.linalg.det(oriented)
     weakest = xp.argmin(conf, axis=-1)
-    fix = xp.where((det < 0)[:, None] & (xp.arange(3)[None, :] == weakest[:, None]),
+    fix = xp.where((det < 0)[:, None] & (xp.arange(3, device=device(weakest))[None, :] == weakest[:, None]),
                    -xp.ones_like(sign), xp.ones_like(sign))
     return oriented * fix[:, None, :]
 
@@ -214,7 +214,7 @@ def curvature_frames(patches, centres) -> Frames:
     scale = xp.where(scale > 0, scale, xp.ones_like(scale))
     u, v, z = u / scale[:, None], v / scale[:, None], z / scale[:, None]
     design_t = xp.stack([u * u, u * v, v * v, u, v], axis=1)  # (K, 5, k)
-    normal = xp.matmul(design_t, xp.matrix_transpose(design_t)) + 1e-12 * xp.eye(5, dtype=u.dtype)
+    normal = xp.matmul(design_t, xp.matrix_transpose(design_t)) + 1e-12 * xp.eye(5, dtype=u.dtype, device=device(u))
     w = xp.linalg.solve(normal, xp.matmul(design_t, z[..., None]))[..., 0]
     hess = xp.stack([xp.stack([2 * w[:, 0], w[:, 1]], axis=-1), xp.stack([w[:, 1], 2 * w[:, 2]], axis=-1)], axis=-2)
     kappa, E = xp.linalg.eigh(hess)  # curvatures in patch units (times s)
