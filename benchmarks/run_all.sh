@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Reproduces every committed benchmark output (run from the repository root or this folder; ~40 min on 2 cores,
-# plus ~75 min for the Q-REG* trainings at the end).
+# plus ~100 min for the Q-REG* trainings at the end).
 set -euo pipefail
 cd "$(dirname "$0")"
 python frame_quality.py > results_frame_quality.md
@@ -15,11 +15,12 @@ python real_pairs.py --ratios "" --methods q,qreg,open3d-ransac-1k,open3d-ransac
 ALL="qreg;q;qreg-pca;qreg-pcd;ransac-1k;ransac-50k;rl;wk;icp;sc2pcr;lgr"
 python real_pairs.py --ratios "" --methods "$ALL;open3d-ransac" > results_estimators_fpfh.md
 python real_pairs.py --ratios 0.05,0.01 --no-fpfh --methods "$ALL;open3d-ransac:iterations=1000" > results_estimators_gt.md
-# Q-REG*: 3 seeds x 3 training configurations (800 CPU steps each, ~8 min; the preprocessing is cached), then the
+# Q-REG*: 3 seeds x 4 training configurations (800 CPU steps each, ~8 min; the preprocessing is cached), then the
 # table on the held-out pairs (needs torch: pip install -e "..[torch]")
-for kind in base qreg qreg_gamma05; do
+for kind in base qreg qreg_gamma05 qreg_correct; do
   for seed in 0 1 2; do
-    python -m qreg3d.train --config ../configs/matcher_$kind.json --seed $seed --out runs/${kind/_gamma05/05}-s$seed
+    python -m qreg3d.train --config ../configs/matcher_$kind.json --seed $seed --out runs/$(echo $kind | sed 's/_gamma05/05/; s/_correct/c/')-s$seed
   done
 done
 python learned_matcher.py --runs runs > results_learned_matcher.md
+python learned_matcher.py --runs runs --weighted > results_learned_matcher_weighted.md

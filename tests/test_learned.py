@@ -154,3 +154,21 @@ def test_cli_register_with_the_learned_matcher(tmp_path, capsys):
     assert main(["register", str(tmp_path / "s.npy"), str(tmp_path / "t.npy"), "--voxel-size", "0.05",
                  "--features", "learned", "--checkpoint", str(tmp_path / "nope.pt")]) == 2
     assert "nope.pt" in capsys.readouterr().err
+
+
+def test_pose_loss_restricted_to_a_subset():
+    torch.manual_seed(0)
+    src, tgt, T = _toy_pair()
+    gs, gt = geometry(src, 0.05), geometry(tgt, 0.05)
+    model = Matcher()
+    si, ti = np.arange(0, 1200, 6), np.arange(0, 1200, 4)
+    out = model.match(model.describe(gs, si), model.describe(gt, ti), torch.as_tensor(tgt[ti], dtype=torch.float32))
+    args = (torch.as_tensor(src[si]), torch.as_tensor(src), torch.as_tensor(tgt), T, src[si])
+    none = pose_loss_term(out, *args, num=16, among=torch.zeros(len(si), dtype=torch.bool))
+    assert float(none["pose"].detach()) == 0.0 and none["pose_good"] == 0.0
+    some = torch.zeros(len(si), dtype=torch.bool)
+    some[:5] = True
+    lp = pose_loss_term(out, *args, num=16, among=some)  # at most the 5 allowed matches
+    model.zero_grad()
+    lp["pose"].backward()
+    assert torch.isfinite(lp["pose"]) and float(model.score_b.grad.abs()) > 0

@@ -197,7 +197,8 @@ def register_clouds(source, target, *, voxel_size: float, method: str = "qreg", 
 
     Args:
         source (N, 3), target (M, 3): raw clouds (numpy, torch or open3d).  voxel_size: feature voxel, > 0.
-        method, **kwargs: as for :func:`register` (``scores`` are the feature-match confidences).
+        method, **kwargs: as for :func:`register` (``scores``: the FPFH match confidences; none for the
+        learned matcher, whose confidences only pick its matches).
         mutual: keep only mutual nearest neighbours; None: True for FPFH, False for the learned matcher
         (which keeps its 1000 most confident matches instead, see :func:`qreg3d.learned.match`).
         checkpoint: ``features="learned"``: a trained model (path; None: the committed Q-REG* checkpoint).
@@ -228,8 +229,12 @@ def register_clouds(source, target, *, voxel_size: float, method: str = "qreg", 
                          "try a smaller voxel size or mutual=False")
     dense_s, dense_t = voxel_downsample(source, voxel_size / 2), voxel_downsample(target, voxel_size / 2)
     t_features = time.perf_counter() - start
+    # The learned matcher's confidences select its top matches but are NOT used as support weights: weighted,
+    # a few confident wrong matches outvote the rest (held-out pairs, 3 seeds: qreg RR 44 % weighted vs 70 %
+    # with plain inlier counts, the paper's scoring; benchmarks/results_learned_matcher*.md).
+    default_scores = None if features == "learned" else scores
     res = register(dense_s, dense_t, (src[corr[:, 0]], tgt[corr[:, 1]]), method=method,
-                   scores=kwargs.pop("scores", scores), **kwargs)
+                   scores=kwargs.pop("scores", default_scores), **kwargs)
     res.timings = {"features": t_features, **res.timings, "total": time.perf_counter() - start}
     res.diagnostics["num_matches"] = len(corr)
     return res

@@ -214,8 +214,10 @@ def matcher_losses(out: dict, positives: torch.Tensor, correct: torch.Tensor) ->
 
 
 def pose_loss_term(out: dict, src_kp: torch.Tensor, src_dense, tgt_dense, T_gt, eval_points,
-                   num: int = 128, k: int = 32, gamma: float = 0.2, kind: str = "l1") -> dict:
-    """L_pose (eq. 9-10) of the ``num`` most confident source keypoints.
+                   num: int = 128, k: int = 32, gamma: float = 0.2, kind: str = "l1", among=None) -> dict:
+    """L_pose (eq. 9-10) of the ``num`` most confident source keypoints (``among``: optional (N,) bool, only
+    those; e.g. the matches the ground truth calls correct, so that L_pose ranks correct matches by the
+    quality of their own pose and leaves correct-vs-wrong to the confidence loss).
 
     One-point poses (4 sign patterns) from (source keypoint, SOFT target coordinate) through
     :func:`qreg3d.torch.one_point_poses` (float64 fit; the target neighbourhood is the kNN of the soft point in
@@ -226,8 +228,15 @@ def pose_loss_term(out: dict, src_kp: torch.Tensor, src_dense, tgt_dense, T_gt, 
     """
     from .torch import one_point_poses, pose_loss, pose_rmse
 
-    n = min(num, len(out["score"]))
-    sel = torch.topk(out["score"].detach(), n).indices
+    score = out["score"].detach()
+    if among is not None:
+        score = torch.where(torch.as_tensor(among, device=score.device), score, torch.full_like(score, -1.0))
+        num = min(num, int(torch.as_tensor(among).sum()))
+    n = min(num, len(score))
+    if n == 0:
+        zero = out["score"].sum() * 0.0
+        return {"pose": zero, "pose_ok": 0.0, "pose_good": 0.0}
+    sel = torch.topk(score, n).indices
     p = src_kp[sel].to(torch.float64)
     q = out["soft"][sel].to(torch.float64)
     R, t, _, fs, ft = one_point_poses(src_dense, tgt_dense, p, q, k=k, fit_dtype=torch.float64,

@@ -38,7 +38,7 @@ DEFAULTS = {
              "real_root": None, "real": True, "holdout_fragments": [21, 34]},
     "num_source": 512, "num_target": 768, "positive_radius": 1.5,
     "conf_weight": 1.0, "lambda_pose": 0.0, "pose_start": 0, "pose_num": 128, "pose_k": 32, "gamma": 0.2,
-    "pose_kind": "l1",
+    "pose_kind": "l1", "pose_on": "confident",
     "log_every": 25, "save_every": 100, "val_every": 0, "val_pairs": 0, "val_method": "qreg", "threads": 1,
     "cache_dir": None,
 }
@@ -209,14 +209,16 @@ def build_training_data(cfg) -> list[PairData]:
 
 # ----------------------------------------------------------------------------- evaluation
 def evaluate(model, pairs, voxel=0.05, dense_voxel=0.025, methods=("qreg",), seed=0, max_matches=MAX_MATCHES,
-             mutual=False, return_rows=False):
+             mutual=False, use_scores=True, return_rows=False):
     """IR / FMR / RR (+ RRE, RTE, RMSE) of a matcher on real pairs (objects with name, source, target,
     transformation), one registration per method in ``methods`` (``qreg3d.register`` names).
 
     model: a :class:`~qreg3d.learned.Matcher` (matched by :func:`~qreg3d.learned.match` with ``mutual`` and
     ``max_matches``), or any callable ``(src_kp (N, 3), tgt_kp (M, 3), voxel) -> (corr (K, 2), scores (K,))``
     (e.g. FPFH, for a reference row).  Registration as ``register_clouds``: matches of the ``voxel``
-    keypoints given as coordinates, local surfaces in the ``dense_voxel`` clouds, inlier threshold 7.5 cm;
+    keypoints given as coordinates, local surfaces in the ``dense_voxel`` clouds, inlier threshold 7.5 cm,
+    the confidences passed as ``scores`` (support weights) unless ``use_scores`` is False (plain inlier counts,
+    as the paper's inference);
     RR: RMSE of the GT correspondences (dense source points with a GT neighbour within 3.75 cm) < 0.2 m.
     """
     import qreg3d
@@ -243,7 +245,8 @@ def evaluate(model, pairs, voxel=0.05, dense_voxel=0.025, methods=("qreg",), see
             if len(corr) < 3:
                 Te = np.eye(4)
             else:
-                Te = qreg3d.register(ds, dt, (p, q), method=m, scores=scores, inlier_threshold=THRESHOLD,
+                Te = qreg3d.register(ds, dt, (p, q), method=m, scores=scores if use_scores else None,
+                                     inlier_threshold=THRESHOLD,
                                      seed=seed + i).transformation
             e = pose_errors(Te, T, overlap)
             row[m] = dict(e, time=time.perf_counter() - t0, ok=e["rmse"] < 0.2)
@@ -319,7 +322,8 @@ def train(cfg, out_dir, resume=False, log=print):
             if len(ev) >= 3:
                 lp = pose_loss_term(o, torch.as_tensor(pr.gs.points[si]), torch.as_tensor(pr.dense_s),
                                     torch.as_tensor(pr.dense_t), pr.T, ev, num=cfg["pose_num"], k=cfg["pose_k"],
-                                    gamma=cfg["gamma"], kind=cfg["pose_kind"])
+                                    gamma=cfg["gamma"], kind=cfg["pose_kind"],
+                                    among=correct if cfg["pose_on"] == "correct" else None)
                 loss = loss + cfg["lambda_pose"] * lp["pose"]
                 stats.update(pose=lp["pose"].item(), pose_good=lp["pose_good"])
         opt.zero_grad()
