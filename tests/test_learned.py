@@ -53,14 +53,19 @@ def _toy_pair():
     return pts, pts @ R.T + t, T
 
 
-def test_match_shapes_losses_and_pose_gradients():
+def _matched_toy_pair():
+    """A fresh (seeded) matcher's output on subsets si, ti of the toy pair."""
     torch.manual_seed(0)
     src, tgt, T = _toy_pair()
     gs, gt = geometry(src, 0.05), geometry(tgt, 0.05)
     model = Matcher()
     si, ti = np.arange(0, 1200, 6), np.arange(0, 1200, 4)
-    fs, ft = model.describe(gs, si), model.describe(gt, ti)
-    out = model.match(fs, ft, torch.as_tensor(tgt[ti], dtype=fs.dtype))
+    out = model.match(model.describe(gs, si), model.describe(gt, ti), torch.as_tensor(tgt[ti], dtype=torch.float32))
+    return model, out, src, tgt, T, si, ti
+
+
+def test_match_shapes_losses_and_pose_gradients():
+    model, out, src, tgt, T, si, ti = _matched_toy_pair()
     assert out["log_p"].shape == (len(si), len(ti)) and out["soft"].shape == (len(si), 3)
     assert out["j"].shape == (len(si),) and ((out["score"] > 0) & (out["score"] < 1)).all()
     moved = src[si] @ T[:3, :3].T + T[:3, 3]
@@ -157,12 +162,7 @@ def test_cli_register_with_the_learned_matcher(tmp_path, capsys):
 
 
 def test_pose_loss_restricted_to_a_subset():
-    torch.manual_seed(0)
-    src, tgt, T = _toy_pair()
-    gs, gt = geometry(src, 0.05), geometry(tgt, 0.05)
-    model = Matcher()
-    si, ti = np.arange(0, 1200, 6), np.arange(0, 1200, 4)
-    out = model.match(model.describe(gs, si), model.describe(gt, ti), torch.as_tensor(tgt[ti], dtype=torch.float32))
+    model, out, src, tgt, T, si, ti = _matched_toy_pair()
     args = (torch.as_tensor(src[si]), torch.as_tensor(src), torch.as_tensor(tgt), T, src[si])
     none = pose_loss_term(out, *args, num=16, among=torch.zeros(len(si), dtype=torch.bool))
     assert float(none["pose"].detach()) == 0.0 and none["pose_good"] == 0.0
