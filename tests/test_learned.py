@@ -84,12 +84,13 @@ def test_match_shapes_losses_and_pose_gradients():
         assert g is not None and torch.isfinite(g).all() and float(g.abs().sum()) > 0, name
 
 
-def test_smoke_training_and_resume(tmp_path):
+def test_smoke_training_and_resume(tmp_path, capsys):
     from qreg3d.train import main
 
     cfg = {"name": "smoke", "steps": 3, "lambda_pose": 0.5, "pose_start": 0, "pose_num": 16,
            "data": {"synthetic_room": 1, "real": False}, "num_source": 64, "num_target": 96,
-           "log_every": 1, "save_every": 2, "model": {"k": 16, "hidden": 16, "dim": 8}}
+           "log_every": 1, "save_every": 2, "model": {"k": 16, "hidden": 16, "dim": 8},
+           "cache_dir": str(tmp_path / "cache")}
     path = tmp_path / "cfg.json"
     path.write_text(json.dumps(cfg))
     out = tmp_path / "run"
@@ -98,6 +99,13 @@ def test_smoke_training_and_resume(tmp_path):
     assert ck["step"] == 3 and "optimizer" in ck and (out / "model.pt").exists()
     assert main(["--config", str(path), "--out", str(out), "--steps", "5", "--resume"]) == 0
     assert torch.load(out / "last.pt", weights_only=False)["step"] == 5
+    # the preprocessing cache holds plain dicts (no class paths: `python -m qreg3d.train` pickles classes as
+    # __main__.X, which the `qreg3d train` entry point could not load) and the resumed run read it
+    import pickle
+
+    (cache,) = (tmp_path / "cache").glob("train-data-*.pkl")
+    assert all(isinstance(d, dict) for d in pickle.loads(cache.read_bytes()))
+    assert "from cache" in capsys.readouterr().out
     steps = [json.loads(x)["step"] for x in (out / "log.jsonl").read_text().splitlines()]
     assert steps == [1, 2, 3, 4, 5]
 

@@ -85,6 +85,13 @@ class PairData:
         self.radius = positive_radius * voxel
         self.has_pos = d < self.radius
 
+    @classmethod
+    def from_state(cls, state: dict) -> "PairData":
+        """Rebuild from ``vars(pair_data)`` (the cache stores those dicts, not the class)."""
+        obj = cls.__new__(cls)
+        obj.__dict__.update(state)
+        return obj
+
     def sample(self, rng, ns, nt):
         """Source keypoint subset, target subset (GT partners of the sampled sources + random fill)."""
         Ns, Nt = len(self.gs.points), len(self.gt.points)
@@ -153,7 +160,7 @@ def _data_key(cfg) -> str:
     keys = {"data": cfg["data"], "voxel_size": cfg["voxel_size"], "dense_voxel": cfg["dense_voxel"],
             "k": cfg["model"]["k"], "fpfh_scales": cfg["model"]["fpfh_scales"],
             "positive_radius": cfg["positive_radius"], "root": str(cfg["data"]["real_root"] or default_real_root()),
-            "version": 2}
+            "version": 3}
     return hashlib.sha1(json.dumps(keys, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -167,12 +174,16 @@ def load_training_data(cfg, log=print) -> list[PairData]:
         return build_training_data(cfg)
     path = Path(cfg["cache_dir"]).expanduser() / f"train-data-{_data_key(cfg)}.pkl"
     if path.exists():
-        log(f"training data from cache {path}")
-        return pickle.loads(path.read_bytes())
+        try:  # plain dicts of arrays: independent of how this module was started (python -m or the CLI)
+            data = [PairData.from_state(d) for d in pickle.loads(path.read_bytes())]
+            log(f"training data from cache {path}")
+            return data
+        except Exception as e:  # an unreadable or foreign cache file: rebuild it
+            log(f"ignoring the cache {path} ({type(e).__name__}: {e}); rebuilding")
     data = build_training_data(cfg)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(f".tmp{np.random.default_rng().integers(1 << 30)}")
-    tmp.write_bytes(pickle.dumps(data))
+    tmp.write_bytes(pickle.dumps([vars(d) for d in data]))
     tmp.replace(path)  # atomic: two trainings starting together never read half a file
     return data
 
