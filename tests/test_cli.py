@@ -89,3 +89,18 @@ def test_register_from_raw_scans_with_voxel_size(tmp_path):
     assert out.returncode == 0, out.stderr
     M = np.array([line.split() for line in out.stdout.strip().splitlines()], dtype=float)
     assert np.linalg.norm(M[:3, 3] - pair.transformation[:3, 3]) < 0.1
+
+
+def test_register_learned_without_torch_names_the_extra(tmp_path, capsys, monkeypatch):
+    import sys
+
+    from qreg3d.cli import main
+    from qreg3d.data.io import write_points
+
+    pts = wavy_surface(np.random.default_rng(0), 500)
+    write_points(tmp_path / "s.npy", pts)
+    monkeypatch.setitem(sys.modules, "torch", None)  # as if torch were not installed
+    monkeypatch.delitem(sys.modules, "qreg3d.learned", raising=False)
+    assert main(["register", str(tmp_path / "s.npy"), str(tmp_path / "s.npy"), "--voxel-size", "0.05",
+                 "--features", "learned"]) == 2
+    assert "needs torch" in capsys.readouterr().err

@@ -216,8 +216,11 @@ def register_clouds(source, target, *, voxel_size: float, method: str = "qreg", 
         raise ValueError(f"voxel_size must be a positive number, got {voxel_size!r}")
     source, target = as_points(source, "source"), as_points(target, "target")
     start = time.perf_counter()
-    if features == "learned":  # the committed learned matcher (needs torch; experimental, see README)
-        from .learned import learned_correspondences
+    if features == "learned":  # the committed learned matcher (needs torch and Open3D, see README)
+        try:
+            from .learned import learned_correspondences
+        except ImportError as e:
+            raise ImportError(f"features='learned' needs torch: pip install 'qreg3d[torch]' ({e})") from None
 
         src, tgt, corr, scores = learned_correspondences(source, target, voxel_size, checkpoint,
                                                          mutual=bool(mutual))

@@ -174,7 +174,7 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.run(args)
-    except (ValueError, TypeError, OSError) as e:  # bad files and bad input: one clear line, no traceback
+    except (ValueError, TypeError, OSError, ImportError) as e:  # bad input, files, a missing extra: one line
         print(f"qreg3d {args.command}: error: {e}", file=sys.stderr)
         return 2
 
