@@ -180,3 +180,24 @@ def test_pose_loss_restricted_to_a_subset():
     model.zero_grad()
     lp["pose"].backward()
     assert torch.isfinite(lp["pose"]) and float(model.score_b.grad.abs()) > 0
+
+
+@pytest.mark.parametrize("points, normals, radius, match", [
+    (np.zeros((0, 3)), np.zeros((0, 3)), 0.1, "N >= 1"),
+    (np.zeros((5, 3)), np.zeros((4, 3)), 0.1, r"\(5, 3\) and \(4, 3\)"),
+    (np.zeros((5, 2)), np.zeros((5, 2)), 0.1, "must both be"),
+    (np.zeros((5, 3)), np.zeros((5, 3)), -1.0, "radius"),
+])
+def test_orient_normals_bad_input_is_named(points, normals, radius, match):
+    from qreg3d.features import orient_normals_by_curvature
+
+    with pytest.raises(ValueError, match=match):
+        orient_normals_by_curvature(points, normals, radius)
+
+
+def test_fpfh_rejects_empty_or_negative_radii():
+    from qreg3d.features import fpfh
+
+    for bad in ([], [0.1, -0.2]):
+        with pytest.raises(ValueError, match="feature_radius"):
+            fpfh(_surface(200), 0.05, feature_radius=bad)

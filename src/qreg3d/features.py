@@ -26,7 +26,11 @@ def orient_normals_by_curvature(points: np.ndarray, normals: np.ndarray, radius:
     ``radius``: a local, rotation-invariant sign.  Open3D's estimated normals carry the eigen-solver's
     coordinate-dependent sign, which makes FPFH change under rotation (docs/design.md).
     """
-    points = np.asarray(points, dtype=np.float64)
+    points, normals = np.asarray(points, dtype=np.float64), np.asarray(normals, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3 or normals.shape != points.shape or not len(points):
+        raise ValueError(f"points and normals must both be (N, 3) with N >= 1, got {points.shape} and {normals.shape}")
+    if not (np.isfinite(radius) and radius > 0):
+        raise ValueError(f"radius must be a positive number, got {radius!r}")
     d, idx = cKDTree(points).query(points, k=min(max_neighbours, len(points)), distance_upper_bound=radius)
     found = np.isfinite(d)
     offsets = np.where(found[..., None], points[np.minimum(idx, len(points) - 1)] - points[:, None], 0.0)
@@ -51,6 +55,8 @@ def fpfh(points: np.ndarray, voxel_size: float, *, normal_radius: float | None =
         pcd.normals = o3d.utility.Vector3dVector(
             orient_normals_by_curvature(np.asarray(pcd.points), np.asarray(pcd.normals), orient_radius))
     radii = np.atleast_1d(feature_radius if feature_radius is not None else 5 * voxel_size)
+    if not len(radii) or not (np.isfinite(radii).all() and (radii > 0).all()):
+        raise ValueError(f"feature_radius must be positive (one or more radii), got {feature_radius!r}")
     return np.concatenate([np.asarray(o3d.pipelines.registration.compute_fpfh_feature(
         pcd, o3d.geometry.KDTreeSearchParamHybrid(radius=float(r), max_nn=100)).data).T for r in radii], axis=1)
 
