@@ -55,7 +55,7 @@ def test_register_with_coordinate_correspondences_to_stdout(files, capsys):
     (["missing.ply", "t.pcd", "-c", "c.npy"], "missing.ply"),
     (["s.ply", "t.pcd", "-c", "nope.npy"], "nope.npy"),
     (["s.ply", "t.pcd"], "--correspondences"),
-    (["s.ply", "t.pcd", "-c", "c.npy", "--threshold", "-1"], "inlier_threshold"),
+    (["s.ply", "t.pcd", "-c", "c.npy", "--threshold", "-1"], "--threshold: must be a number > 0"),
 ])
 def test_register_errors_are_one_clear_line(files, args, words):
     d, _ = files

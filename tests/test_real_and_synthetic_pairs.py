@@ -54,7 +54,7 @@ def test_fpfh_correspondences_on_a_real_pair(shared_data):
     assert pose_errors(res.transformation, pair.transformation, pair.source)["rmse"] < 0.2
 
 
-def test_ambiguous_fpfh_failure_is_flagged(shared_data):
+def test_wrong_fpfh_pose_is_flagged(shared_data):
     """On 3DLoMatch (0, 34) FPFH holds 3 true matches of 568: the pose is wrong and must say so."""
     pytest.importorskip("open3d")
     from qreg3d.data.threedmatch import load_fragment_pairs
@@ -63,4 +63,4 @@ def test_ambiguous_fpfh_failure_is_flagged(shared_data):
     src, tgt, corr, _ = qreg3d.features.fpfh_correspondences(pair.source, pair.target, 0.05)
     res = qreg3d.register(pair.source, pair.target, (src[corr[:, 0]], tgt[corr[:, 1]]), inlier_threshold=0.075)
     assert pose_errors(res.transformation, pair.transformation, pair.source)["rmse"] > 0.2
-    assert not res.reliable and "ambiguous" in res.message
+    assert not res.reliable and "low confidence" in res.message and res.confidence < 0.5

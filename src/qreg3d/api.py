@@ -8,10 +8,11 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .confidence import RELIABLE_CONFIDENCE, assess_pose, match_normals
 from .estimators import Problem, get_estimator
+from .scoring import squared_residuals
 
 THRESHOLD_SPACINGS = 5.0  # default inlier threshold = 5 x median point spacing (docs/design.md)
-MIN_INLIERS = 6  # below this a pose is reported as not reliable
 
 
 @dataclass
@@ -24,8 +25,11 @@ class RegistrationResult:
         num_inliers: n.  fitness: n / K.  inlier_rmse: RMS residual of the inliers (0 when n = 0).
         num_hypotheses: hypotheses actually scored.  timings: stage name -> seconds (incl. "total").
         method: estimator name.  inlier_threshold: the threshold used (given, or the default rule).
-        reliable: False when the pose should not be trusted; ``message`` then says why.
-        diagnostics: estimator-specific counts (e.g. how many correspondences each filter dropped).
+        confidence: calibrated probability in [0, 1] that the pose is right (:mod:`qreg3d.confidence`;
+            calibration in docs/trust.md).  reliable: ``confidence >= RELIABLE_CONFIDENCE`` (0.9) and no
+            concern raised by the estimator; when False, ``message`` says why.
+        diagnostics: estimator-specific counts (e.g. how many correspondences each filter dropped) and
+            ``"trust"``: the evidence behind ``confidence`` (:class:`qreg3d.confidence.Trust`).
     """
 
     transformation: np.ndarray
@@ -38,6 +42,7 @@ class RegistrationResult:
     method: str
     inlier_threshold: float
     reliable: bool = True
+    confidence: float = 1.0
     message: str = ""
     diagnostics: dict = field(default_factory=dict)
 
@@ -54,7 +59,8 @@ class RegistrationResult:
         return {"method": self.method, "transformation": self.transformation.tolist(),
                 "inliers": self.inliers.tolist(), "num_inliers": self.num_inliers, "fitness": self.fitness,
                 "inlier_rmse": self.inlier_rmse, "num_hypotheses": self.num_hypotheses,
-                "inlier_threshold": self.inlier_threshold, "reliable": self.reliable, "message": self.message,
+                "inlier_threshold": self.inlier_threshold, "reliable": self.reliable, "confidence": self.confidence,
+                "message": self.message,
                 "timings": self.timings, "diagnostics": self.diagnostics}
 
 
@@ -106,11 +112,30 @@ def _correspondence_points(correspondences, source, target):
 
 
 def median_spacing(cloud: np.ndarray, tree: cKDTree | None = None, sample: int = 2000) -> float:
-    """Median distance from a point to its nearest other point, on an evenly strided sample."""
+    """Median distance from a point to its nearest *distinct* point, on an evenly strided sample.
+
+    Duplicated points (a cloud saved twice, repeated returns) are skipped: up to 15 copies of a point are
+    looked past.  0.0 when no sampled point has a distinct neighbour."""
     idx = np.linspace(0, len(cloud) - 1, min(sample, len(cloud))).astype(np.int64)
-    d, _ = (cKDTree(cloud) if tree is None else tree).query(cloud[idx], k=2, workers=-1)
-    d = d[:, 1][d[:, 1] > 0]
+    d, _ = (cKDTree(cloud) if tree is None else tree).query(cloud[idx], k=min(16, len(cloud)), workers=-1)
+    d = d.reshape(len(idx), -1)
+    distinct = d > 0
+    has = distinct.any(axis=1)
+    d = d[has, np.argmax(distinct[has], axis=1)]
     return float(np.median(d)) if len(d) else 0.0
+
+
+def _real_number(x, name: str) -> float:
+    """float(x) for a real number (not a string or bool), else TypeError naming ``name``."""
+    if isinstance(x, (bool, np.bool_)) or not isinstance(x, (int, float, np.integer, np.floating)):
+        raise TypeError(f"{name} must be a number, got {type(x).__name__} {x!r}")
+    return float(x)
+
+
+def _integer(x, name: str) -> int:
+    if isinstance(x, (bool, np.bool_)) or not isinstance(x, (int, np.integer)):
+        raise TypeError(f"{name} must be an integer, got {type(x).__name__} {x!r}")
+    return int(x)
 
 
 def register(source, target, correspondences, *, method: str = "qreg", scores=None,
@@ -141,8 +166,9 @@ def register(source, target, correspondences, *, method: str = "qreg", scores=No
     opts = estimator.Options(**options)
 
     source, target = as_points(source, "source"), as_points(target, "target")
-    if not isinstance(k, (int, np.integer)) or isinstance(k, bool) or k < 9:
+    if _integer(k, "k") < 9:
         raise ValueError(f"k must be an integer >= 9 (8 quadric coefficients), got {k!r}")
+    seed = _integer(seed, "seed")
     for cloud, name in ((source, "source"), (target, "target")):
         if len(cloud) < k:
             raise ValueError(f"{name}: {len(cloud)} points are too few for k={k} neighbours")
@@ -161,8 +187,9 @@ def register(source, target, correspondences, *, method: str = "qreg", scores=No
         inlier_threshold = THRESHOLD_SPACINGS * max(median_spacing(source, trees[0]),
                                                     median_spacing(target, trees[1]))
         if inlier_threshold <= 0:
-            raise ValueError("inlier_threshold: cannot derive a default, the clouds have no distinct points")
-    elif not np.isfinite(inlier_threshold) or inlier_threshold <= 0:
+            raise ValueError("inlier_threshold: cannot derive a default, the clouds have no distinct points "
+                             "(every sampled point coincides with all its neighbours); pass inlier_threshold=")
+    elif not np.isfinite(_real_number(inlier_threshold, "inlier_threshold")) or inlier_threshold <= 0:
         raise ValueError(f"inlier_threshold must be a positive finite number, got {inlier_threshold!r}")
 
     problem = Problem(source, target, p, q, scores, float(inlier_threshold), int(k), int(seed), *trees)
@@ -170,19 +197,32 @@ def register(source, target, correspondences, *, method: str = "qreg", scores=No
 
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = est.R, est.t
-    r2 = np.sum((p @ est.R.T + est.t - q) ** 2, axis=1)
+    r2 = squared_residuals(est.R, est.t, p, q)
     inliers = np.flatnonzero(r2 < inlier_threshold**2).astype(np.int64)
+    # Trust: a-contrario support test + margin over the best disagreeing hypothesis -> calibrated confidence.
+    trust = assess_pose(est.R, est.t, p, q, float(inlier_threshold), num_tests=max(est.num_hypotheses, 1),
+                        normals_p=match_normals(source, p, trees[0]), normals_q=match_normals(target, q, trees[1]),
+                        support=est.support, runner_up=est.runner_up)
+    confidence = 0.0 if est.message else trust.confidence
     reasons = [est.message] if est.message else []
-    if len(inliers) < MIN_INLIERS:
-        reasons.append(f"only {len(inliers)} inlier(s) (< {MIN_INLIERS}): the pose is not supported by the data")
+    if not est.message and confidence < RELIABLE_CONFIDENCE:
+        reasons.append(_low_confidence_message(trust))
     message = "; ".join(reasons)
     timings = dict(est.timings, total=time.perf_counter() - start)
     return RegistrationResult(
         transformation=T, inliers=inliers, num_inliers=len(inliers), fitness=len(inliers) / len(p),
         inlier_rmse=float(np.sqrt(r2[inliers].mean())) if len(inliers) else 0.0,
         num_hypotheses=est.num_hypotheses, timings=timings, method=method,
-        inlier_threshold=float(inlier_threshold), reliable=not message, message=message,
-        diagnostics=est.diagnostics)
+        inlier_threshold=float(inlier_threshold), reliable=not message, confidence=confidence, message=message,
+        diagnostics=dict(est.diagnostics, trust=trust.to_dict()))
+
+
+def _low_confidence_message(trust) -> str:
+    why = (f"{trust.num_inliers} inlier(s), {trust.num_spread} of them spread out, against "
+           f"{trust.chance_inliers:.1f} expected by chance (log10 NFA {trust.log10_nfa:.1f})")
+    if trust.margin is not None:
+        why += f", {2 ** trust.margin:.2f}x the support of the best disagreeing pose"
+    return f"low confidence {trust.confidence:.2f}: {why}"
 
 
 def register_clouds(source, target, *, voxel_size: float, method: str = "qreg", features: str = "fpfh",
@@ -216,6 +256,12 @@ def register_clouds(source, target, *, voxel_size: float, method: str = "qreg", 
         raise ValueError(f"voxel_size must be a positive number, got {voxel_size!r}")
     source, target = as_points(source, "source"), as_points(target, "target")
     start = time.perf_counter()
+    for cloud, name in ((source, "source"), (target, "target")):
+        spacing = median_spacing(cloud) if len(cloud) > 1 else 0.0
+        if voxel_size < spacing / 4:  # FPFH's 5-voxel neighbourhoods would hold (almost) no points
+            raise ValueError(f"voxel_size={voxel_size:g} is far below the {name} cloud's point spacing "
+                             f"({spacing:.3g}): the feature neighbourhoods would be empty; use a voxel size of "
+                             f"at least the spacing (e.g. 0.05 for indoor scans in metres, 0.3 for LiDAR)")
     if features == "learned":  # the committed learned matcher (needs torch and Open3D, see README)
         try:
             from .learned import learned_correspondences

@@ -1,11 +1,14 @@
 """``qreg3d bench``: run estimators over a dataset and write the paper-shaped tables, per-pair JSON,
 CDF plots and before/after pictures.  Resumable (per-pair JSON files are the state), Ctrl-C safe, and
 parallel over pairs with results independent of the worker count (every random choice is seeded by
-the pair's index)."""
+the pair's index).  ``OUT/config.json`` records the settings the per-pair records depend on; a rerun under
+other settings is refused rather than mixing results of two configurations."""
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
+import shutil
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -37,6 +40,13 @@ class BenchConfig:
     feature_voxel: float | None = None
     threshold: float | None = None
     pictures: int = 2
+    fresh: bool = False  # delete what an earlier run left in ``out`` (any configuration) and start again
+
+
+# Fields that change no per-pair record: a rerun that differs only in these resumes (more methods, more pairs).
+# Every other field, present or future, is saved in OUT/config.json and must match to resume.
+RESUME_IGNORES = frozenset({"methods", "out", "workers", "limit", "pictures", "fresh"})
+OUTPUTS = ("config.json", "table.md", "table.csv", "cdf.png", "pairs", "pictures")  # what --fresh deletes
 
 
 def _safe(name: str) -> str:
@@ -134,10 +144,11 @@ def run(cfg: BenchConfig) -> dict:
     protocol = cfg.protocol or DEFAULT_PROTOCOL.get(cfg.dataset, "3dmatch-rmse")
     if protocol not in metrics.PROTOCOLS:
         raise ValueError(f"unknown protocol {protocol!r}; available: {', '.join(sorted(metrics.PROTOCOLS))}")
-    for m in cfg.methods:
-        api.get_estimator(m)  # fail early on a typo
+    check_config(cfg)
     if cfg.root is not None and not Path(cfg.root).exists():
         raise ValueError(f"--root {cfg.root}: no such folder")
+    settings = result_config(cfg, protocol)
+    check_resume(cfg, settings)
     kwargs = {"limit": cfg.limit}
     if cfg.voxel_size is not None:
         kwargs["voxel_size"] = cfg.voxel_size
@@ -146,7 +157,16 @@ def run(cfg: BenchConfig) -> dict:
         pairs = metrics.valid_pairs(pairs)
     if not pairs:
         raise ValueError(f"dataset {cfg.dataset!r} at {cfg.root}: no pairs found")
-    Path(cfg.out).mkdir(parents=True, exist_ok=True)
+    out = Path(cfg.out)
+    if cfg.fresh:
+        for path in (out / name for name in OUTPUTS):
+            if path.is_dir():
+                shutil.rmtree(path)
+            else:
+                path.unlink(missing_ok=True)
+    out.mkdir(parents=True, exist_ok=True)
+    if not (out / "config.json").exists():
+        (out / "config.json").write_text(json.dumps(settings, indent=1, sort_keys=True) + "\n")
     records = {m: [] for m in cfg.methods}
     start, done = time.perf_counter(), 0
     interrupted = False
@@ -175,6 +195,67 @@ def run(cfg: BenchConfig) -> dict:
     if interrupted:
         raise KeyboardInterrupt
     return summaries
+
+
+def check_config(cfg: BenchConfig) -> None:
+    """ValueError naming the first impossible setting (before any work: such runs would only record failures)."""
+    from .cli import NON_NEGATIVE_INT, NUM_CORRESPONDENCES, POSITIVE, POSITIVE_INT, RATIO, check_method
+
+    for m in cfg.methods:
+        check_method(m)  # a typo, or a method that needs per-pair options bench cannot give
+    twice = sorted({m for m in cfg.methods if cfg.methods.count(m) > 1})
+    if twice:
+        raise ValueError(f"methods: {', '.join(twice)} given more than once")
+    for name, bounds in (("K", NUM_CORRESPONDENCES), ("inlier_ratio", RATIO), ("workers", POSITIVE_INT),
+                         ("limit", POSITIVE_INT), ("voxel_size", POSITIVE), ("feature_voxel", POSITIVE),
+                         ("threshold", POSITIVE), ("pictures", NON_NEGATIVE_INT)):
+        if getattr(cfg, name) is not None:
+            bounds.check(name, getattr(cfg, name))
+    if cfg.correspondences not in ("fpfh", "gt-outliers") and not Path(cfg.correspondences).is_dir():
+        raise ValueError(f"correspondences {cfg.correspondences!r}: not 'fpfh', 'gt-outliers' or an existing folder")
+    if Path(cfg.out).exists() and not Path(cfg.out).is_dir():
+        raise ValueError(f"out {cfg.out}: is a file, not a folder")
+
+
+def result_config(cfg: BenchConfig, protocol: str) -> dict:
+    """The settings the per-pair records depend on (what OUT/config.json holds), JSON-normalised."""
+    conf = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg) if f.name not in RESUME_IGNORES}
+    conf["protocol"] = protocol
+    if cfg.root is not None:
+        conf["root"] = str(Path(cfg.root).resolve())
+    if cfg.correspondences not in ("fpfh", "gt-outliers"):
+        conf["correspondences"] = str(Path(cfg.correspondences).resolve())
+    if cfg.correspondences != "gt-outliers":  # settings that the other correspondence modes do not use
+        del conf["K"], conf["inlier_ratio"]
+    if cfg.correspondences != "fpfh":
+        del conf["feature_voxel"]
+    return json.loads(json.dumps(conf))
+
+
+def check_resume(cfg: BenchConfig, settings: dict) -> None:
+    """ValueError unless ``cfg.out`` is new, or holds results made under the same ``settings``, or ``fresh``."""
+    out = Path(cfg.out)
+    if cfg.fresh:
+        return
+    advice = "use another --out, or --fresh to delete them and start again"
+    saved_path = out / "config.json"
+    if saved_path.exists():
+        try:
+            saved = json.loads(saved_path.read_text())
+        except ValueError:
+            saved = None
+        if not isinstance(saved, dict):
+            raise ValueError(f"{saved_path}: not a JSON object of settings, so the results in {out} cannot be "
+                             f"checked before resuming; {advice}")
+        missing = "(unset)"
+        differ = sorted(k for k in saved.keys() | settings.keys() if saved.get(k, missing) != settings.get(k, missing))
+        if differ:
+            detail = "; ".join(f"{k}: {saved.get(k, missing)!r} there, {settings.get(k, missing)!r} now"
+                               for k in differ)
+            raise ValueError(f"{out} holds results of other settings ({detail}), which cannot be resumed: {advice}")
+    elif any((out / "pairs").glob("*/*.json")):
+        raise ValueError(f"{out}/pairs holds per-pair records but {out} has no config.json (an older qreg3d?), so "
+                         f"the settings that made them are unknown; {advice}")
 
 
 COLUMNS = [("RR %", "rr", 1), ("RRE deg", "rre", 1), ("RTE cm", "rte", 100), ("mean RRE", "mean_rre", 1),

@@ -1,8 +1,14 @@
-"""Command line: ``qreg3d demo``, ``qreg3d register SOURCE TARGET``, ``qreg3d methods``."""
+"""Command line: ``qreg3d demo``, ``register``, ``bench``, ``train``, ``methods`` and ``qreg3d --version``.
+
+Every numeric option is checked as it is parsed (:class:`Bounds`) and output locations before any work: an
+impossible setting exits with status 2 and one line naming the option and what it allows.
+"""
 from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -10,7 +16,135 @@ from pathlib import Path
 import numpy as np
 
 from . import api
-from .estimators import methods
+from .estimators import describe, get_estimator, methods, required_options
+
+
+class Bounds:
+    """The allowed values of a numeric option: an argparse ``type=`` and a plain check, written once.
+
+    ``Bounds(int, 1)``: integers >= 1; ``Bounds(float, 0, open_low=True, high=1)``: numbers in (0, 1].
+    """
+
+    def __init__(self, cast, low, *, open_low: bool = False, high=None):
+        self.cast, self.low, self.open_low, self.high = cast, low, open_low, high
+
+    def describe(self) -> str:
+        kind = "an integer" if self.cast is int else "a number"
+        if self.high is not None:
+            return f"{kind} in {'(' if self.open_low else '['}{self.low:g}, {self.high:g}]"
+        return f"{kind} {'>' if self.open_low else '>='} {self.low:g}"
+
+    def contains(self, value) -> bool:
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+            return False
+        if self.cast is int and not isinstance(value, (int, np.integer)):
+            return False
+        if not math.isfinite(value) or value < self.low or (self.open_low and value == self.low):
+            return False
+        return self.high is None or value <= self.high
+
+    def check(self, name: str, value):
+        """``value`` if allowed, else ValueError naming ``name`` and the range."""
+        if not self.contains(value):
+            raise ValueError(f"{name} must be {self.describe()}, got {value!r}")
+        return value
+
+    def __call__(self, text: str):  # argparse: "argument --K: must be an integer >= 3, got '0'"
+        try:
+            value = self.cast(text)
+        except ValueError:
+            value = None
+        if value is None or not self.contains(value):
+            raise argparse.ArgumentTypeError(f"must be {self.describe()}, got {text!r}")
+        return value
+
+
+POSITIVE_INT = Bounds(int, 1)  # counts: pairs, workers, steps, limit
+NON_NEGATIVE_INT = Bounds(int, 0)  # seeds (numpy's generators take no negative seed), picture counts
+POSITIVE = Bounds(float, 0, open_low=True)  # thresholds, voxel sizes
+RATIO = Bounds(float, 0, open_low=True, high=1)  # shares of true matches
+NUM_CORRESPONDENCES = Bounds(int, 3)  # every estimator needs at least 3 matches
+NEIGHBOURS = Bounds(int, 9)  # neighbours per local quadric (api.register: 8 coefficients + 1)
+
+
+def cli_methods() -> list[str]:
+    """The registered methods the command line can run (not those that need options it cannot give)."""
+    return [m for m in methods() if not required_options(m)]
+
+
+def check_method(name: str) -> str:
+    """``name`` if the command line can run it; ValueError saying why not (unknown, or Python API only)."""
+    if name not in methods():
+        raise ValueError(f"unknown method {name!r}; available: {', '.join(cli_methods())} (see qreg3d methods)")
+    need = required_options(name)
+    if need:
+        given = ", ".join(f"{o}=..." for o in need)
+        raise ValueError(f"method {name!r} needs {given} (see qreg3d.estimators.ESTIMATORS[{name!r}].Options), "
+                         f"which the command line cannot give: call qreg3d.register(..., method={name!r}, {given}) "
+                         f"from Python, or use another method: {', '.join(cli_methods())}")
+    get_estimator(name)
+    return name
+
+
+def _method(text: str) -> str:
+    try:
+        return check_method(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def _method_list(text: str) -> list[str]:
+    names = [_method(n.strip()) for n in text.split(",")]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise argparse.ArgumentTypeError(f"{', '.join(twice)} given more than once")
+    return names
+
+
+def _writable(text: str, folder: bool) -> str:
+    """``text`` if a file (``folder`` False) or a folder (True, created later with its parents) can be written
+    there; argparse error otherwise, so that a bad output path fails before the work, not after it."""
+    path = Path(text)
+    if folder and path.exists() and not path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text} is a file, not a folder")
+    if not folder and path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text} is a folder; give a file name")
+    parent = path if folder else path.parent
+    existing = next(p for p in (parent, *parent.parents) if p.exists())
+    if existing != parent and not folder:
+        raise argparse.ArgumentTypeError(f"cannot write {text}: folder {parent} does not exist (create it first)")
+    if not existing.is_dir():
+        raise argparse.ArgumentTypeError(f"cannot write {text}: {existing} is a file, not a folder")
+    if not os.access(existing, os.W_OK):
+        raise argparse.ArgumentTypeError(f"cannot write {text}: folder {existing} is not writable")
+    return text
+
+
+def _output_file(text: str) -> str:
+    return _writable(text, folder=False)
+
+
+def _output_folder(text: str) -> str:
+    return _writable(text, folder=True)
+
+
+def _existing_file(text: str) -> str:
+    if not Path(text).is_file():
+        raise argparse.ArgumentTypeError(f"{text}: no such file")
+    return text
+
+
+def version() -> str:
+    """The installed distribution's version, else the package's ``__version__`` (a source checkout)."""
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as dist_version
+
+    try:
+        return dist_version("qreg3d")
+    except PackageNotFoundError:
+        from . import __version__
+
+        return __version__
 
 
 def _demo(args) -> int:
@@ -52,16 +186,32 @@ def _demo(args) -> int:
     return 0
 
 
+def _check_register(args) -> None:
+    """Options that contradict each other or would be ignored: ValueError before anything is read."""
+    from_clouds = [o for o, v in (("--voxel-size", args.voxel_size), ("--features", args.features),
+                                  ("--checkpoint", args.checkpoint)) if v is not None]
+    if args.correspondences is not None and from_clouds:
+        raise ValueError(f"{', '.join(from_clouds)}: not with --correspondences/-c; matches come either from a "
+                         "file (-c) or from the clouds (--voxel-size [--features] [--checkpoint]), not both")
+    if args.correspondences is None and args.voxel_size is None:
+        raise ValueError("give --correspondences FILE ((K, 2) indices or (K, 6) coordinates), or --voxel-size "
+                         "to compute FPFH matches")
+    if args.scores is not None and args.correspondences is None:
+        raise ValueError("--scores: only with --correspondences/-c (the scores of the matches in that file)")
+    if args.checkpoint is not None and args.features != "learned":
+        raise ValueError("--checkpoint: only with --features learned")
+    if args.output is not None and args.json is not None and Path(args.output).resolve() == Path(args.json).resolve():
+        raise ValueError(f"--output and --json both name {args.output}")
+
+
 def _register(args) -> int:
     from .data.io import read_correspondences, read_points
 
+    _check_register(args)
     source, target = read_points(args.source), read_points(args.target)
     common = dict(method=args.method, inlier_threshold=args.threshold, k=args.k, seed=args.seed)
     if args.correspondences is None:
-        if args.voxel_size is None:
-            raise ValueError("give --correspondences FILE ((K, 2) indices or (K, 6) coordinates), or --voxel-size "
-                             "to compute FPFH matches")
-        res = api.register_clouds(source, target, voxel_size=args.voxel_size, features=args.features,
+        res = api.register_clouds(source, target, voxel_size=args.voxel_size, features=args.features or "fpfh",
                                   checkpoint=args.checkpoint, **common)
         return _write_result(args, res, res.diagnostics["num_matches"])
     c = read_correspondences(args.correspondences)
@@ -93,85 +243,156 @@ def _write_result(args, res, num_correspondences: int) -> int:
 def _bench(args) -> int:
     from .bench import BenchConfig, run
 
-    cfg = BenchConfig(dataset=args.dataset, root=args.root, methods=args.methods.split(","),
+    only = {"gt-outliers": [("--K", args.K), ("--inlier-ratio", args.inlier_ratio)],
+            "fpfh": [("--feature-voxel", args.feature_voxel)]}
+    for mode, options in only.items():
+        given = [o for o, v in options if v is not None]
+        if given and args.correspondences != mode:
+            raise ValueError(f"{', '.join(given)}: only with --correspondences {mode} (would be ignored with "
+                             f"--correspondences {args.correspondences})")
+    gt_options = {k: v for k, v in (("K", args.K), ("inlier_ratio", args.inlier_ratio)) if v is not None}
+    cfg = BenchConfig(dataset=args.dataset, root=args.root, methods=args.methods,
                       correspondences=args.correspondences, protocol=args.protocol, out=args.out,
-                      workers=args.workers, limit=args.limit, K=args.K, inlier_ratio=args.inlier_ratio,
-                      voxel_size=args.voxel_size, feature_voxel=args.feature_voxel, threshold=args.threshold)
+                      workers=args.workers, limit=args.limit, voxel_size=args.voxel_size,
+                      feature_voxel=args.feature_voxel, threshold=args.threshold, fresh=args.fresh, **gt_options)
     try:
         run(cfg)
     except KeyboardInterrupt:
         return 130
-    print(f"\nwrote {cfg.out}/table.md, table.csv, cdf.png, pairs/, pictures/")
+    print(f"\nwrote {cfg.out}/config.json, table.md, table.csv, cdf.png, pairs/, pictures/")
     return 0
 
 
+def _train(args) -> int:
+    try:  # torch is imported here only
+        from .train import load_config, train
+    except ImportError as e:
+        raise ImportError(f"needs torch: pip install torch==2.13.0 ({e})") from None
+    train(load_config(args.config, seed=args.seed, steps=args.steps), args.out, resume=args.resume)
+    return 0
+
+
+def _methods(args) -> int:
+    width = max(map(len, methods()))
+    for name in methods():
+        need = required_options(name)
+        note = f" [Python API only: needs {', '.join(o + '=' for o in need)}]" if need else ""
+        print(f"{name:<{width}}  {describe(name)}{note}")
+    return 0
+
+
+class _Parser(argparse.ArgumentParser):
+    """Usage errors in one line, like every other error of the command line."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+EXAMPLES = {
+    "demo": """examples:
+  qreg3d demo                                   # 3 synthetic room pairs, 5 % true matches
+  qreg3d demo --kind objects --pairs 5 --inlier-ratio 0.02 --method ransac-50k --out demo_out""",
+    "register": """examples:
+  qreg3d register s.ply t.ply -c matches.npy -o T.txt --json result.json
+  qreg3d register s.ply t.ply --voxel-size 0.05              # FPFH matches computed here (Open3D)
+  qreg3d register s.ply t.ply --voxel-size 0.05 --features learned --checkpoint runs/qreg-s0/model.pt""",
+    "bench": """examples:
+  qreg3d bench --dataset synthetic-objects --limit 5 --methods qreg,ransac-1k --out bench_out
+  qreg3d bench --dataset 3dlomatch --root ../shared/data/3dmatch --methods qreg,q,ransac-50k \\
+               --inlier-ratio 0.01 --workers 4 --out bench_lo
+
+Rerunning into the same --out resumes (also with more --methods or a larger --limit); OUT/config.json records
+the settings the results depend on, and a rerun with other settings is refused (use another --out, or --fresh).""",
+    "train": """examples:
+  qreg3d train --config configs/matcher_base.json --steps 5 --out /tmp/try
+  qreg3d train --config configs/matcher_qreg.json --seed 1 --out runs/qreg-s1 --resume""",
+}
+
+
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="qreg3d", description="Robust point cloud registration with Q-REG.")
+    from .bench import BenchConfig
+
+    ap = _Parser(prog="qreg3d", description="Robust point cloud registration with Q-REG.")
+    ap.add_argument("--version", action="version", version=f"qreg3d {version()}")
     sub = ap.add_subparsers(dest="command", required=True)
 
-    d = sub.add_parser("demo", help="register built-in synthetic scan pairs and print a table")
-    d.add_argument("--pairs", type=int, default=3)
+    def command(name, help, **kw):
+        return sub.add_parser(name, help=help, description=help, epilog=EXAMPLES.get(name),
+                              formatter_class=argparse.RawDescriptionHelpFormatter, **kw)
+
+    method_help = f"estimator (default: qreg): {', '.join(cli_methods())}; see qreg3d methods"
+
+    d = command("demo", "register built-in synthetic scan pairs and print a table")
+    d.add_argument("--pairs", type=POSITIVE_INT, default=3, help="number of scan pairs (default: 3)")
     d.add_argument("--kind", default="room", choices=["room", "objects"])
-    d.add_argument("--K", type=int, default=2000, help="correspondences per pair")
-    d.add_argument("--inlier-ratio", type=float, default=0.05)
-    d.add_argument("--method", default="qreg", choices=methods())
-    d.add_argument("--seed", type=int, default=0)
-    d.add_argument("--out", default="qreg3d_demo", help="folder for the picture")
+    d.add_argument("--K", type=NUM_CORRESPONDENCES, default=2000, help="correspondences per pair (default: 2000)")
+    d.add_argument("--inlier-ratio", type=RATIO, default=0.05, help="share of true matches, in (0, 1] "
+                   "(default: 0.05)")
+    d.add_argument("--method", "-m", type=_method, default="qreg", help=method_help)
+    d.add_argument("--seed", type=NON_NEGATIVE_INT, default=0)
+    d.add_argument("--out", type=_output_folder, default="qreg3d_demo", help="folder for the picture")
     d.set_defaults(run=_demo)
 
-    r = sub.add_parser("register", help="register SOURCE to TARGET from a correspondences file")
+    r = command("register", "register SOURCE to TARGET from a correspondences file, or from the clouds alone")
     r.add_argument("source", help=".ply .pcd .npy .npz .xyz .txt .bin (KITTI) .pth")
     r.add_argument("target")
     r.add_argument("--correspondences", "-c", help=".npy/.npz/.txt: (K, 2) indices or (K, 6) coordinates")
-    r.add_argument("--scores", help="optional (K,) match confidences (.npy or text)")
-    r.add_argument("--voxel-size", type=float, help="without --correspondences: FPFH matches at this voxel size "
+    r.add_argument("--scores", help="with -c: optional (K,) match confidences (.npy or text)")
+    r.add_argument("--voxel-size", type=POSITIVE, help="instead of -c: FPFH matches at this voxel size "
                    "(needs Open3D)")
-    r.add_argument("--features", default="fpfh", choices=["fpfh", "learned"],
-                   help="with --voxel-size: FPFH (Open3D) or the learned matcher (torch)")
-    r.add_argument("--checkpoint", default=None, help="--features learned: a trained model.pt (default: the "
+    r.add_argument("--features", default=None, choices=["fpfh", "learned"],
+                   help="with --voxel-size: FPFH (Open3D, the default) or the learned matcher (torch)")
+    r.add_argument("--checkpoint", default=None, help="with --features learned: a trained model.pt (default: the "
                    "committed checkpoints/matcher_qreg.pt)")
-    r.add_argument("--method", "-m", default="qreg", choices=methods())
-    r.add_argument("--threshold", type=float, default=None, help="inlier threshold (default: 5 x median point spacing)")
-    r.add_argument("--k", type=int, default=50, help="neighbours per local quadric")
-    r.add_argument("--seed", type=int, default=0)
-    r.add_argument("--output", "-o", help="write the 4x4 source->target matrix here (default: stdout)")
-    r.add_argument("--json", help="write inliers, fitness and timings as JSON here")
+    r.add_argument("--method", "-m", type=_method, default="qreg", help=method_help)
+    r.add_argument("--threshold", type=POSITIVE, default=None, help="inlier threshold (default: 5 x median point "
+                   "spacing)")
+    r.add_argument("--k", type=NEIGHBOURS, default=50, help="neighbours per local quadric, >= 9 (default: 50)")
+    r.add_argument("--seed", type=NON_NEGATIVE_INT, default=0)
+    r.add_argument("--output", "-o", type=_output_file, help="write the 4x4 source->target matrix here "
+                   "(default: stdout)")
+    r.add_argument("--json", type=_output_file, help="write inliers, fitness and timings as JSON here")
     r.set_defaults(run=_register)
 
-    b = sub.add_parser("bench", help="benchmark estimators on a dataset: tables, per-pair JSON, CDF plots")
+    b = command("bench", "benchmark estimators on a dataset: tables, per-pair JSON, CDF plots")
     b.add_argument("--dataset", required=True, help="3dmatch, 3dlomatch, kitti, modelnet, modellonet, bunny, "
                    "synthetic-indoor, synthetic-indoor-lo, synthetic-lidar, synthetic-objects")
     b.add_argument("--root", default=None, help="dataset folder (not needed for synthetic suites)")
-    b.add_argument("--methods", default="qreg,q", help="comma-separated estimator names")
+    b.add_argument("--methods", type=_method_list, default="qreg,q", help="comma-separated estimator names "
+                   "(default: qreg,q)")
     b.add_argument("--correspondences", default="gt-outliers", help="fpfh, gt-outliers, or a folder of per-pair files")
     b.add_argument("--protocol", default=None, help="metric protocol (default: the dataset's)")
-    b.add_argument("--out", default="bench_out")
-    b.add_argument("--workers", type=int, default=1)
-    b.add_argument("--limit", type=int, default=None, help="at most this many pairs")
-    b.add_argument("--K", type=int, default=5000, help="gt-outliers: correspondences per pair")
-    b.add_argument("--inlier-ratio", type=float, default=0.05, help="gt-outliers: share of true matches")
-    b.add_argument("--voxel-size", type=float, default=None, help="downsampling of the clouds (dataset default)")
-    b.add_argument("--feature-voxel", type=float, default=None, help="fpfh: voxel size of the features")
-    b.add_argument("--threshold", type=float, default=None, help="inlier threshold (default rule otherwise)")
+    b.add_argument("--out", type=_output_folder, default="bench_out", help="output folder (default: bench_out)")
+    b.add_argument("--fresh", action="store_true", help="delete the results already in --out and start again")
+    b.add_argument("--workers", type=POSITIVE_INT, default=1, help="pairs run in parallel (default: 1)")
+    b.add_argument("--limit", type=POSITIVE_INT, default=None, help="at most this many pairs")
+    b.add_argument("--K", type=NUM_CORRESPONDENCES, default=None,
+                   help=f"gt-outliers: correspondences per pair (default: {BenchConfig.K})")
+    b.add_argument("--inlier-ratio", type=RATIO, default=None,
+                   help=f"gt-outliers: share of true matches, in (0, 1] (default: {BenchConfig.inlier_ratio})")
+    b.add_argument("--voxel-size", type=POSITIVE, default=None, help="downsampling of the clouds (dataset default)")
+    b.add_argument("--feature-voxel", type=POSITIVE, default=None, help="fpfh: voxel size of the features")
+    b.add_argument("--threshold", type=POSITIVE, default=None, help="inlier threshold (default rule otherwise)")
     b.set_defaults(run=_bench)
 
-    sub.add_parser("train", help="train the learned matcher (needs torch==2.13.0): qreg3d train --config C --out D")
+    t = command("train", "train the learned matcher (needs torch==2.13.0)")
+    t.add_argument("--config", type=_existing_file, default=None, help="JSON config (default: built-in defaults)")
+    t.add_argument("--seed", type=NON_NEGATIVE_INT, default=None, help="override the config's seed")
+    t.add_argument("--steps", type=POSITIVE_INT, default=None, help="override the config's steps")
+    t.add_argument("--out", type=_output_folder, required=True, help="output folder")
+    t.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    t.set_defaults(run=_train)
 
-    m = sub.add_parser("methods", help="list the registered estimators")
-    m.set_defaults(run=lambda a: print("\n".join(methods())) or 0)
+    m = command("methods", "list the registered estimators, one line each")
+    m.set_defaults(run=_methods)
     return ap
 
 
 def main(argv=None) -> int:
-    argv = sys.argv[1:] if argv is None else list(argv)
-    if argv[:1] == ["train"]:  # its own parser (qreg3d.train), so that torch is imported only here
-        try:
-            from .train import main as train_main
-        except ImportError as e:
-            print(f"qreg3d train: error: needs torch: pip install torch==2.13.0 ({e})", file=sys.stderr)
-            return 2
-        return train_main(argv[1:])
-    args = build_parser().parse_args(argv)
+    try:
+        args = build_parser().parse_args(sys.argv[1:] if argv is None else list(argv))
+    except SystemExit as e:  # --help, --version, or a usage error (already printed in one line)
+        return e.code if isinstance(e.code, int) else 0 if e.code is None else 2
     try:
         return args.run(args)
     except (ValueError, TypeError, OSError, ImportError) as e:  # bad input, files, a missing extra: one line

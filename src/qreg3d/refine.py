@@ -57,8 +57,11 @@ def point_to_plane_step(R, t, p, q, normals, weights, plane_weight: float = 4.0,
     Args: R (3, 3), t (3,), p, q, normals (K, 3), weights (K,).  Returns refined R, t.
     """
     for _ in range(iterations):
-        x = p @ R.T
-        e = x + t - q
+        # Rotate about the weighted centroid c of the moved points, not the frame origin: the same step then
+        # results wherever the clouds sit (about the origin, clouds 1 km away gave a different pose).
+        c = (weights @ (p @ R.T)) / max(weights.sum(), 1e-300)
+        x = p @ R.T - c
+        e = x + c + t - q
         # d e / d(omega, delta) = [-[x]_x, I];  n . e  ->  [(x cross n)^T, n^T]
         Jn = np.concatenate([np.cross(x, normals), normals], axis=1)  # (K, 6)
         A = plane_weight * (Jn * weights[:, None]).T @ Jn
@@ -79,7 +82,7 @@ def point_to_plane_step(R, t, p, q, normals, weights, plane_weight: float = 4.0,
         except np.linalg.LinAlgError:
             break
         dR = _rodrigues(delta[:3])
-        R, t = dR @ R, t + delta[3:]  # e = exp(omega) R p + t + delta - q
+        R, t = dR @ R, t + delta[3:] + c - dR @ c  # e = exp(omega) (R p - c) + c + t + delta - q
     return R, t
 
 
@@ -155,16 +158,20 @@ def local_optimisation(R, t, p, q, normals, threshold: float, weights=None, *, s
                                    improved=best_cost < start[1])
 
 
-def top_distinct(R, t, support, best: int, n: int, threshold: float) -> list[int]:
+def top_distinct(R, t, support, best: int, n: int, threshold: float, centre=None) -> list[int]:
     """Indices of up to ``n`` hypotheses in order of support (``best`` first, ties by index), skipping any
-    within ~3 deg and one threshold of an already chosen one.  R (H, 3, 3), t (H, 3), support (H,)."""
+    within ~3 deg and one threshold of an already chosen one.  R (H, 3, 3), t (H, 3), support (H,).
+
+    Positions are compared where each pose puts ``centre`` (3,) (the matched source points' mean), not as raw
+    translations, which would depend on how far the clouds sit from the origin."""
     order = np.lexsort((np.arange(len(support)), -support))
+    moved = t if centre is None else R @ np.asarray(centre) + t
     chosen = [best]
     for i in order[: 50 * n]:
         if len(chosen) >= n:
             break
-        Rc, tc = R[chosen], t[chosen]
-        near = (np.linalg.norm(Rc - R[i], axis=(1, 2)) < 0.07) & (np.linalg.norm(tc - t[i], axis=1) < threshold)
+        Rc, mc = R[chosen], moved[chosen]
+        near = (np.linalg.norm(Rc - R[i], axis=(1, 2)) < 0.07) & (np.linalg.norm(mc - moved[i], axis=1) < threshold)
         if not near.any():
             chosen.append(int(i))
     return chosen
@@ -183,7 +190,7 @@ def multi_start_local_optimisation(R, t, support, best: int, p, q, normals, thre
     """
     lo_args = dict(threshold_multiplier=options.lo_threshold_multiplier, steps=options.lo_steps,
                    sample_size=options.lo_sample_size, seed=seed)
-    starts = top_distinct(R, t, support, best, options.lo_candidates, threshold)
+    starts = top_distinct(R, t, support, best, options.lo_candidates, threshold, p.mean(axis=0))
     quick = [local_optimisation(R[i], t[i], p, q, normals, threshold, weights, inner_iterations=0, **lo_args)
              for i in starts]
     pick = min(range(len(quick)), key=lambda j: (quick[j].cost, j))

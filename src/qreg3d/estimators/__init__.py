@@ -1,7 +1,7 @@
 """Estimator registry: ``qreg3d.register(..., method=NAME)`` looks NAME up here.
 
 Adding an estimator is one module (a class with ``Options``, ``min_correspondences`` and
-``estimate(problem, options)``, see :mod:`.base`) plus one line below.
+``estimate(problem, options)``, see :mod:`.base`) plus one line in ``_REGISTRY`` below (name, instance, description).
 """
 from __future__ import annotations
 
@@ -12,21 +12,26 @@ from .qreg import QReg
 from .ransac import RANSAC, RL, Open3DRANSAC
 from .sc2pcr import SC2PCR
 
-ESTIMATORS = {
-    "qreg": QReg("qreg", local_optimisation=True),  # paper's QL: quadrics + local optimisation
-    "q": QReg("q", local_optimisation=False),  # paper's Q: quadrics only
-    "qreg-pca": QReg("qreg-pca", local_optimisation=True, frames="pca"),  # ablation (v): PCA frames
-    "qreg-pcd": QReg("qreg-pcd", local_optimisation=True, frames="pcd"),  # ablation (vi): curvature directions
-    "lgr": LGR(),  # GeoTransformer's local-to-global registration (needs groups=)
-    "ransac": RANSAC("ransac", default_iterations=50_000),  # 3-point RANSAC + Kabsch
-    "ransac-1k": RANSAC("ransac-1k", default_iterations=1000),
-    "ransac-50k": RANSAC("ransac-50k", default_iterations=50_000),
-    "rl": RL("rl"),  # paper's RL: RANSAC-50K + qreg's local optimisation
-    "open3d-ransac": Open3DRANSAC("open3d-ransac"),  # Open3D's correspondence RANSAC (optional extra)
-    "wk": WeightedKabsch("wk"),  # paper's estimator (i): weighted Kabsch on all matches
-    "icp": ICP("icp"),  # paper's estimator (ii): RANSAC-50K + point-to-point ICP
-    "sc2pcr": SC2PCR(),  # SC2-PCR (Chen et al., CVPR 2022)
-}
+_REGISTRY = [  # (name, estimator, the one line `qreg3d methods` prints)
+    ("qreg", QReg("qreg", local_optimisation=True), "the paper's QL: a pose per quadric match + local optimisation"),
+    ("q", QReg("q", local_optimisation=False), "the paper's Q: a pose per quadric match, no local optimisation"),
+    ("qreg-pca", QReg("qreg-pca", local_optimisation=True, frames="pca"), "ablation (v): qreg, PCA frames"),
+    ("qreg-pcd", QReg("qreg-pcd", local_optimisation=True, frames="pcd"), "ablation (vi): qreg, curvature directions"),
+    ("lgr", LGR(), "GeoTransformer's local-to-global registration, from patch-grouped matches"),
+    ("ransac", RANSAC("ransac", default_iterations=50_000), "3-point RANSAC + Kabsch, 50k iterations"),
+    ("ransac-1k", RANSAC("ransac-1k", default_iterations=1000), "3-point RANSAC + Kabsch, 1k iterations"),
+    ("ransac-50k", RANSAC("ransac-50k", default_iterations=50_000), "3-point RANSAC + Kabsch, 50k iterations"),
+    ("rl", RL("rl"), "the paper's RL: RANSAC-50K + qreg's local optimisation"),
+    ("open3d-ransac", Open3DRANSAC("open3d-ransac"), "Open3D's correspondence RANSAC (needs the open3d extra)"),
+    ("wk", WeightedKabsch("wk"), "the paper's estimator (i): weighted Kabsch on all matches"),
+    ("icp", ICP("icp"), "the paper's estimator (ii): RANSAC-50K + point-to-point ICP"),
+    ("sc2pcr", SC2PCR(), "SC2-PCR (Chen et al., CVPR 2022): second-order compatibility seeds + local Kabsch"),
+]
+ESTIMATORS = {name: estimator for name, estimator, _ in _REGISTRY}
+DESCRIPTIONS = {name: text for name, _, text in _REGISTRY}
+# Options a method cannot run without; there is no way to give them on the command line, which does not offer
+# these methods (Python API only).
+REQUIRED_OPTIONS = {"lgr": ("groups",)}
 
 
 def get_estimator(name: str):
@@ -42,4 +47,19 @@ def methods() -> list[str]:
     return sorted(ESTIMATORS)
 
 
-__all__ = ["ESTIMATORS", "Estimate", "Problem", "get_estimator", "methods"]
+def describe(name: str) -> str:
+    """One line on method ``name``: its registry description, else its class docstring's first line."""
+    if name in DESCRIPTIONS:
+        return DESCRIPTIONS[name]
+    doc = (type(get_estimator(name)).__doc__ or "").strip()
+    return doc.splitlines()[0] if doc else ""
+
+
+def required_options(name: str) -> tuple[str, ...]:
+    """Options (``register(..., **options)``) that method ``name`` needs and has no default for."""
+    get_estimator(name)
+    return tuple(REQUIRED_OPTIONS.get(name, ()))
+
+
+__all__ = ["DESCRIPTIONS", "ESTIMATORS", "Estimate", "Problem", "describe", "get_estimator", "methods",
+           "required_options"]

@@ -48,6 +48,9 @@ class Estimate:
         timings: stage name -> seconds.
         diagnostics: estimator-specific counts (filters, iterations, ...), JSON-serialisable.
         message: why the pose cannot be trusted, or "" when the estimator has no such concern.
+        support: the pose's support in the estimator's own units (count or weighted count); None if unknown.
+        runner_up: the best support of a hypothesis that disagrees with the pose
+            (:func:`qreg3d.confidence.runner_up_support`); None when the estimator has no competing hypotheses.
     """
 
     R: np.ndarray
@@ -56,3 +59,5 @@ class Estimate:
     timings: dict = field(default_factory=dict)
     diagnostics: dict = field(default_factory=dict)
     message: str = ""
+    support: float | None = None
+    runner_up: float | None = None

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..confidence import support_and_runner_up
 from ..hypotheses import PROPER_SIGNS, consistent_spectra, distinct_spectrum, hypotheses_from_frames
 from ..refine import multi_start_local_optimisation
 from ..scoring import score_hypotheses
@@ -21,10 +22,6 @@ FRAME_KINDS = {  # patches (K, k, 3), centres (K, 3) -> Frames
 # Motion-prior tolerance per frame kind; calibrated for the trace-normalised quadric spectrum only
 # (benchmarks/frame_quality.py), so it is off for the ablation frames.
 DEFAULT_SPECTRUM_TOL = {"quadric": 1.0, "pca": np.inf, "pcd": np.inf}
-# A result whose support is below 1.2 x that of the best disagreeing hypothesis is reported unreliable.  On the
-# 19 real FPFH pairs this flags 2 of the 6 failures and none of the 13 successes (successes: ratio >= 1.28,
-# failures 0.86-1.75; docs/design.md "Reliability flag").
-AMBIGUITY_RATIO = 1.2
 from .base import Estimate, Problem
 
 
@@ -114,8 +111,10 @@ class QReg:
         }
         if len(valid) == 0:
             return Estimate(np.eye(3), np.zeros(3), 0, timings, diagnostics,
-                            message="no correspondence has a usable local frame (all patches degenerate "
-                                    "or inconsistent); returning the identity")
+                            message="no correspondence has a usable local frame (every patch is degenerate, "
+                                    "e.g. planar or cylindrical, or fails the motion prior); returning the "
+                                    "identity. Q-REG needs curved surfaces: for planar scenes use a method that "
+                                    "needs only point positions, e.g. method='sc2pcr' or 'ransac'")
         signs = PROPER_SIGNS if options.signs == "enumerate" else PROPER_SIGNS[:1]
         R, t, corr = hypotheses_from_frames(problem.p[valid], problem.q[valid],
                                             fr.axes_p[valid], fr.axes_q[valid], signs)
@@ -138,16 +137,10 @@ class QReg:
             best_R, best_t = lo.R, lo.t
             diagnostics.update(lo_diag)
             timings["local_optimisation"] = time.perf_counter() - t0
-        # Ambiguity: the strongest hypothesis that disagrees with the final pose (> ~10 deg or 3 thresholds away)
-        # estimates the best support a wrong pose reaches by chance on this input.
-        far = (np.linalg.norm(R - best_R, axis=(1, 2)) > 0.25) | (np.linalg.norm(t - best_t, axis=1) > 3 * problem.threshold)
-        runner_up = float(scores.support[far].max()) if far.any() else 0.0
-        r2 = np.sum((problem.p @ best_R.T + best_t - problem.q) ** 2, axis=1)
-        support = float(np.sum(r2 < problem.threshold**2) if weights is None else weights[r2 < problem.threshold**2].sum())
+        # The strongest hypothesis that disagrees with the final pose estimates what a wrong pose reaches by
+        # chance on this input; api.register turns the margin into the calibrated confidence.
+        support, runner_up = support_and_runner_up(R, t, scores.support, best_R, best_t, problem.p, problem.q,
+                                                   problem.threshold, weights)
         diagnostics.update(runner_up_support=runner_up, support=support)
-        message = ""
-        if support < AMBIGUITY_RATIO * runner_up:
-            message = (f"ambiguous: a pose more than ~10 deg / 3 thresholds away has support {runner_up:g} against "
-                       f"{support:g} for the result")
-        return Estimate(best_R, best_t, len(R), timings, diagnostics, message=message)
+        return Estimate(best_R, best_t, len(R), timings, diagnostics, support=support, runner_up=runner_up)
 

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..confidence import support_and_runner_up
 from ..refine import kabsch, multi_start_local_optimisation
 from ..scoring import score_hypotheses, squared_residuals
 from ..surface import fit_local_quadrics, local_frames, neighbourhoods
@@ -100,7 +101,9 @@ class RANSAC:
         timings["refit"] = time.perf_counter() - t0
         diagnostics = {"best_support": float(scores.support[scores.best]), "refit_inliers": int(inl.sum()),
                        "median_support": float(np.median(scores.support))}
-        return Estimate(best_R, best_t, len(R), timings, diagnostics)
+        support, runner_up = support_and_runner_up(R, t, scores.support, best_R, best_t, problem.p, problem.q,
+                                                   problem.threshold, weights)
+        return Estimate(best_R, best_t, len(R), timings, diagnostics, support=support, runner_up=runner_up)
 
 
 @dataclass
@@ -143,7 +146,9 @@ class RL:
                                                          normals, problem.threshold, weights, options, problem.seed)
         timings["local_optimisation"] = time.perf_counter() - t0
         diagnostics.update(best_support=float(scores.support[scores.best]))
-        return Estimate(lo.R, lo.t, len(R), timings, diagnostics)
+        support, runner_up = support_and_runner_up(R, t, scores.support, lo.R, lo.t, problem.p, problem.q,
+                                                   problem.threshold, weights)
+        return Estimate(lo.R, lo.t, len(R), timings, diagnostics, support=support, runner_up=runner_up)
 
 
 @dataclass

@@ -1,0 +1,221 @@
+"""How far to trust a pose: an a-contrario test of its support, and the calibrated ``confidence``.
+
+A wrong pose still collects inliers by chance, and how many depends on K, the threshold and where the matched
+points lie (on 2-D surfaces, packed into the overlap, ...), so a fixed "at least 6 inliers" says little.  Following
+the a-contrario model of Moisan & Stival (2004, AC-RANSAC / ORSA) the support is compared with what the same pose
+would collect if the matches carried no information:
+
+* an inlier must agree in position (``|R p_i + t - q_i| < tau``) and in surface orientation: the PCA normals
+  of the two points, the source one rotated by R, within ``NORMAL_ANGLE`` degrees (sign-free).  True matches
+  mostly agree (PCA normals of true matches differ by 7.8 deg median, docs/design.md), chance ones mostly not;
+* null hypothesis: the target side of each match is one of the K matched target points drawn at random (the
+  matches are shuffled).  Under the pose, match i is then a chance inlier with probability
+  ``pi_i = #{j : q_j within tau of R p_i + t, normals agreeing} / K``, measured on the data themselves, so it
+  accounts for the geometry of the matched points (surfaces, dominant floor / wall orientations) without any
+  volume or density model;
+* chance inliers of correlated matches (a matcher maps the neighbours of one point to the neighbours of its
+  match) count once: inliers closer than ``SPREAD_RADIUS`` thresholds to an already counted one are not counted
+  (greedy, in index order);
+* ``log10 NFA = log10(num_tests) + log10 P(Binomial(K, mean pi) >= n_spread)``: the expected number of poses
+  among the ``num_tests`` scored that are this well supported by chance (meaningful when far below 0).
+
+``confidence`` is a logistic function of ``-log10 NFA`` and of the margin over the best disagreeing hypothesis
+(where the estimator has hypotheses), fitted by ``python benchmarks/trust_suite.py --fit`` on synthetic pairs and
+half of the shared real pairs, reported on the rest (docs/trust.md).  Every quantity is invariant to moving,
+rotating or uniformly scaling both clouds together (with the threshold scaled alike, as the default rule does).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+from scipy.stats import binom
+
+from .surface import neighbourhoods, pca_frames
+
+__all__ = ["Trust", "assess_pose", "calibrated_confidence", "chance_inlier_probability", "log10_nfa",
+           "match_normals", "runner_up_support", "spread_count", "support_and_runner_up"]
+
+NORMAL_ANGLE = 30.0  # degrees; an inlier's two normals must agree this well (sign-free)
+NORMAL_NEIGHBOURS = 50  # PCA normals of the matched points from this many neighbours (k = 16: 74-83 % of true
+# 3DMatch matches within 30 deg; k = 50: 80-95 %)
+RADIUS_FRACTIONS = (0.25, 0.5, 1.0)  # the a-contrario test runs at these fractions of the inlier threshold
+SPREAD_RADIUS = 2.0  # inliers closer than this many thresholds (source side) count once
+FAR_DISPLACEMENT = 3.0  # a hypothesis "disagrees" when it moves the matched points by > 3 thresholds (RMS)
+LOG10_NFA_CLIP = 50.0
+MARGIN_CLIP = 5.0  # log2 support ratio: a runner-up of 0 (nothing disagrees) counts as 32x  # |log10 NFA| beyond this carries no more information for the calibration
+# Logistic calibration, fitted by `python benchmarks/trust_suite.py --fit` (docs/trust.md):
+#   confidence = sigmoid(intercept + nfa * clip(-log10 NFA) + margin * log2(support / runner_up)
+#                        + normal_spread * normal_spread)
+CALIBRATION = {"intercept": -2.684, "nfa": 0.474, "margin": 0.745, "normal_spread": 3.084}
+RELIABLE_CONFIDENCE = 0.9  # reliable = confidence >= this (and the estimator raised no concern)
+
+
+@dataclass(frozen=True)
+class Trust:
+    """Evidence for one pose and the resulting ``confidence`` in [0, 1].
+
+    Attributes:
+        num_inliers: n, correspondences within the threshold.  num_spread: those whose normals also agree
+            (when normals are given) and that lie at least
+            ``SPREAD_RADIUS`` thresholds apart on the source side (greedy, in index order).
+        chance_inliers: K * mean pi, the support expected if the matches were shuffled.
+        log10_nfa: log10 of the number of false alarms (see the module docstring); <= 0 is meaningful.
+        margin: log2(support / support of the best disagreeing hypothesis); None when unknown.
+        normal_spread: second eigenvalue of the scatter matrix of the inliers' (target) normals, in [0, 0.5]:
+            ~0 when all inliers lie on one plane (the pose is then not pinned down).
+        confidence: calibrated probability that the pose is right.
+    """
+
+    num_inliers: int
+    num_spread: int
+    chance_inliers: float
+    log10_nfa: float
+    margin: float | None
+    normal_spread: float
+    confidence: float
+
+    def to_dict(self) -> dict:
+        return {k: getattr(self, k) for k in self.__dataclass_fields__}
+
+
+def match_normals(cloud: np.ndarray, centres: np.ndarray, tree: cKDTree | None = None,
+                  k: int = NORMAL_NEIGHBOURS) -> np.ndarray:
+    """(K, 3) unit PCA normals (sign arbitrary) of ``cloud`` (N, 3) around ``centres`` (K, 3)."""
+    idx, _ = neighbourhoods(cloud, centres, min(k, len(cloud)), tree)
+    return np.asarray(pca_frames(cloud[idx], centres).normals)
+
+
+def chance_inlier_probability(p_moved: np.ndarray, q: np.ndarray, radii, n_moved=None, n_q=None,
+                              min_cos: float = 0.0) -> np.ndarray:
+    """(S, K) probability that match i is an inlier at each radius if its target were a random one of the K
+    matched targets.
+
+    Args:
+        p_moved: (K, 3) source points of the matches, moved into the target frame by the pose.
+        q: (K, 3) target points of the matches.  radii: (S,) inlier distances, ascending.
+        n_moved, n_q: optional (K, 3) unit normals (source ones rotated by the pose); a chance inlier then
+            also needs ``|n_moved_i . n_q_j| >= min_cos``.
+    """
+    radii = np.asarray(radii, dtype=np.float64)
+    pairs = cKDTree(q).query_ball_point(p_moved, radii[-1], workers=-1)
+    counts = np.fromiter((len(x) for x in pairs), dtype=np.int64, count=len(pairs))
+    i = np.repeat(np.arange(len(pairs)), counts)
+    j = np.fromiter((v for x in pairs for v in x), dtype=np.int64, count=int(counts.sum()))
+    d2 = np.sum((p_moved[i] - q[j]) ** 2, axis=1)
+    if n_moved is not None:
+        keep = np.abs(np.einsum("ij,ij->i", n_moved[i], n_q[j])) >= min_cos
+        i, d2 = i[keep], d2[keep]
+    return np.stack([np.bincount(i[d2 < r * r], minlength=len(pairs)) for r in radii]) / len(q)
+
+
+def spread_count(points: np.ndarray, radius: float) -> int:
+    """Number of points kept by a greedy pass in index order that skips any point within ``radius`` of a
+    kept one; points (n, 3).  Rigid-motion invariant (index order and distances only)."""
+    if len(points) <= 1:
+        return len(points)
+    tree = cKDTree(points)
+    near = tree.query_ball_point(points, radius, workers=-1)
+    removed = np.zeros(len(points), dtype=bool)
+    kept = 0
+    for i in range(len(points)):
+        if not removed[i]:
+            kept += 1
+            removed[near[i]] = True
+    return kept
+
+
+def log10_nfa(num_spread: int, K: int, p0: float, num_tests: int) -> float:
+    """log10(num_tests * P(Binomial(K, p0) >= num_spread)), clipped to +-``LOG10_NFA_CLIP``."""
+    if num_spread <= 0:
+        return float(np.log10(max(num_tests, 1)))
+    p0 = min(max(p0, 1e-12), 1.0)
+    tail = binom.logsf(num_spread - 1, K, p0) / np.log(10)
+    return float(np.clip(np.log10(max(num_tests, 1)) + tail, -LOG10_NFA_CLIP, LOG10_NFA_CLIP))
+
+
+def runner_up_support(R: np.ndarray, t: np.ndarray, support: np.ndarray, best_R: np.ndarray,
+                      best_t: np.ndarray, p: np.ndarray, threshold: float) -> float:
+    """Highest support among hypotheses that disagree with the pose (best_R, best_t).
+
+    A hypothesis disagrees when it moves the matched source points p (K, 3) by more than ``FAR_DISPLACEMENT``
+    thresholds RMS from where the pose puts them: ``mean |dR p_i + dt|^2 = tr(dR^T dR C) + |dR m + dt|^2``
+    with ``dR = R_h - R``, ``dt = t_h - t``, m and C the mean and covariance of p.  Measured on the points,
+    not on raw translation vectors, so it does not depend on where the clouds sit or how they are turned.
+
+    Args:
+        R: (H, 3, 3), t: (H, 3) hypotheses source -> target; support: (H,) their support.
+    Returns:
+        The runner-up support (0.0 when no hypothesis disagrees).
+    """
+    m = p.mean(axis=0)
+    C = np.cov(p.T, bias=True) if len(p) > 1 else np.zeros((3, 3))
+    dR, dt = R - best_R, t - best_t
+    shift = np.einsum("hij,j->hi", dR, m) + dt
+    msd = np.einsum("hki,hkj,ij->h", dR, dR, C) + np.einsum("hi,hi->h", shift, shift)
+    far = msd > (FAR_DISPLACEMENT * threshold) ** 2
+    return float(support[far].max()) if far.any() else 0.0
+
+
+def support_and_runner_up(R, t, support, best_R, best_t, p, q, threshold: float, weights=None):
+    """(support of the pose (count, or weighted count with ``weights`` (K,)), :func:`runner_up_support`):
+    what an estimator with scored hypotheses R (H, 3, 3), t (H, 3), support (H,) reports in its Estimate."""
+    d = p @ best_R.T + best_t - q
+    inl = np.einsum("ij,ij->i", d, d) < threshold**2
+    own = float(inl.sum() if weights is None else weights[inl].sum())
+    return own, runner_up_support(R, t, support, best_R, best_t, p, threshold)
+
+
+def calibrated_confidence(log10_nfa_value: float, margin: float | None, normal_spread: float,
+                          calibration: dict | None = None) -> float:
+    """sigmoid of the calibration's linear score; a missing margin contributes 0."""
+    c = CALIBRATION if calibration is None else calibration
+    z = (c["intercept"] + c["nfa"] * min(-log10_nfa_value, LOG10_NFA_CLIP)
+         + c["margin"] * (0.0 if margin is None else margin) + c["normal_spread"] * normal_spread)
+    return float(1.0 / (1.0 + np.exp(-z)))
+
+
+def assess_pose(R: np.ndarray, t: np.ndarray, p: np.ndarray, q: np.ndarray, threshold: float, *,
+                num_tests: int, normals_p=None, normals_q=None, support: float | None = None,
+                runner_up: float | None = None) -> Trust:
+    """Trust in the pose x_target = R x_source + t given the matches (p, q).
+
+    Args:
+        R: (3, 3), t: (3,) the pose source -> target.  p, q: (K, 3) float64 matched points.
+        threshold: inlier distance.  num_tests: hypotheses the estimator scored (the a-contrario multiplicity).
+        normals_p, normals_q: optional (K, 3) unit normals at p (source frame) and q (:func:`match_normals`);
+            with them an inlier must also agree in orientation (``NORMAL_ANGLE``).
+        support, runner_up: the estimator's support of the pose and of the best disagreeing hypothesis (same
+            units, e.g. weighted); None when the estimator has no competing hypotheses.
+    Returns:
+        Trust.
+    """
+    moved = p @ R.T + t
+    d = moved - q
+    r2 = np.einsum("ij,ij->i", d, d)
+    n = int((r2 < threshold**2).sum())
+    min_cos = float(np.cos(np.radians(NORMAL_ANGLE)))
+    n_moved = None if normals_p is None else normals_p @ R.T
+    agree = (np.ones(len(p), dtype=bool) if n_moved is None
+             else np.abs(np.einsum("ij,ij->i", n_moved, normals_q)) >= min_cos)
+    # Several radii, as AC-RANSAC adapts its threshold: true inliers sit well inside tau, chance ones spread
+    # over the whole ball; the best scale counts, and the number of scales joins the multiplicity.
+    radii = threshold * np.asarray(RADIUS_FRACTIONS)
+    pi = chance_inlier_probability(moved, q, radii, n_moved, normals_q, min_cos)
+    K, nfa, n_spread = len(p), np.inf, 0
+    for s, r in enumerate(radii):
+        spread = spread_count(p[(r2 < r * r) & agree], SPREAD_RADIUS * threshold)
+        value = log10_nfa(spread, K, float(pi[s].mean()), num_tests * len(radii))
+        if value < nfa:
+            nfa, n_spread, chance = value, spread, float(K * pi[s].mean())
+    # Support on one plane leaves the pose free to slide and turn in it: the second eigenvalue of the inliers'
+    # normal scatter is ~0 then (wrong FPFH poses on 3DLoMatch), 0.15-0.35 for correct room poses.
+    inl_normals = normals_q[(r2 < threshold**2) & agree] if normals_q is not None else np.zeros((0, 3))
+    planarity = (float(np.linalg.eigvalsh(inl_normals.T @ inl_normals / len(inl_normals))[1])
+                 if len(inl_normals) else 0.0)
+    margin = None
+    if runner_up is not None and support is not None:
+        margin = float(np.clip(np.log2(max(support, 1e-9) / max(runner_up, 1e-9)), -MARGIN_CLIP, MARGIN_CLIP))
+    return Trust(num_inliers=n, num_spread=n_spread, chance_inliers=chance, log10_nfa=nfa, margin=margin,
+                 normal_spread=planarity, confidence=calibrated_confidence(nfa, margin, planarity))
