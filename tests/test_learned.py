@@ -95,16 +95,16 @@ def test_smoke_training_and_resume(tmp_path, capsys):
     path.write_text(json.dumps(cfg))
     out = tmp_path / "run"
     assert main(["--config", str(path), "--out", str(out)]) == 0
-    ck = torch.load(out / "last.pt", weights_only=False)
+    ck = torch.load(out / "last.pt", weights_only=True)  # tensors and plain data only
     assert ck["step"] == 3 and "optimizer" in ck and (out / "model.pt").exists()
+    assert torch.load(out / "model.pt", weights_only=True)["config"]["model"]["k"] == 16
     assert main(["--config", str(path), "--out", str(out), "--steps", "5", "--resume"]) == 0
-    assert torch.load(out / "last.pt", weights_only=False)["step"] == 5
-    # the preprocessing cache holds plain dicts (no class paths: `python -m qreg3d.train` pickles classes as
-    # __main__.X, which the `qreg3d train` entry point could not load) and the resumed run read it
-    import pickle
-
-    (cache,) = (tmp_path / "cache").glob("train-data-*.pkl")
-    assert all(isinstance(d, dict) for d in pickle.loads(cache.read_bytes()))
+    assert torch.load(out / "last.pt", weights_only=True)["step"] == 5
+    # the preprocessing cache is one npz of plain arrays (no pickle: no class paths, nothing to run) and the
+    # resumed run read it
+    (cache,) = (tmp_path / "cache").glob("train-data-*.npz")
+    with np.load(cache, allow_pickle=False) as z:
+        assert int(z["count"]) == 1 and z["0/gs.points"].shape[1] == 3
     assert "from cache" in capsys.readouterr().out
     steps = [json.loads(x)["step"] for x in (out / "log.jsonl").read_text().splitlines()]
     assert steps == [1, 2, 3, 4, 5]

@@ -11,6 +11,7 @@ from scipy.spatial.transform import Rotation
 
 from qreg3d.data import DATASETS, BenchPair, write_points
 from qreg3d.data import kitti, modelnet, stanford, threedmatch
+from qreg3d.data.safe_pickle import load_pickle
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 
@@ -238,7 +239,7 @@ def test_kitti_13_column_poses_and_test_pairs():
         assert np.all(np.linalg.norm(P[i + 1:j, :3, 3] - P[i, :3, 3], axis=1) < 10.0)
     # the FCGF code's rule reproduces GeoTransformer's test list for seq 08 (one pair is dropped there)
     fcgf = kitti.select_test_pairs(P, rule="fcgf")
-    meta = pickle.load(open(need("kitti", "geotransformer_metadata", "test.pkl"), "rb"))
+    (meta,) = load_pickle(need("kitti", "geotransformer_metadata", "test.pkl"))  # never pickle.load
     ref = [(int(m["frame1"]), int(m["frame0"])) for m in meta if m["seq_id"] == 8]
     assert [pr for pr in fcgf if (8, *pr) not in kitti.FCGF_EXCLUDED] == ref
     df = np.array([np.linalg.norm(P[i][:3, 3] - P[j][:3, 3]) for i, j in fcgf])
@@ -248,7 +249,7 @@ def test_kitti_13_column_poses_and_test_pairs():
 def test_kitti_metadata_transforms_match_poses():
     root = need("kitti", "geotransformer_metadata", "test.pkl").parents[1]
     Tr = kitti.read_kitti_calib(root / "calib_00_Tr.txt")
-    meta = pickle.load(open(root / "geotransformer_metadata" / "test.pkl", "rb"))
+    (meta,) = load_pickle(root / "geotransformer_metadata" / "test.pkl")
     P = {s: kitti.read_kitti_poses(root / "poses_kitti_gt" / f"{s:02d}.txt") for s in (8, 9, 10)}
     rot, tr = [], []
     for m in meta:

@@ -1,5 +1,4 @@
 """Metrics and benchmark protocols: hand-computed values and the real 3DMatch benchmark files."""
-import pickle
 
 import numpy as np
 import pytest
@@ -237,11 +236,10 @@ def test_valid_pair_counts_on_benchmark_files(shared_data, bench, n_valid, n_all
     assert len(keys) == n_all and len(valid_pairs(keys)) == n_valid
 
 
-def _load_pth(path):  # legacy torch.save pickle of a numpy array (see shared/data/README.md)
-    with open(path, "rb") as f:
-        for _ in range(3):
-            pickle.load(f)
-        return pickle.load(f)
+def _load_pth(path):  # legacy torch.save pickle of a numpy array (see shared/data/README.md), read safely
+    from qreg3d.data.io import read_points
+
+    return read_points(path)
 
 
 def test_gt_info_rmse_tracks_correspondence_rmse_on_real_pair(shared_data):

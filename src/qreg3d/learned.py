@@ -257,12 +257,17 @@ def load_matcher(checkpoint=None) -> Matcher:
     """A :class:`Matcher` from a checkpoint (a path; None: the committed ``checkpoints/matcher_qreg.pt``).
 
     Accepts exported files ({"state_dict", "config"}) and trainer checkpoints ({"model", "config", ...}).
+    Loaded with ``torch.load(weights_only=True)``: tensors and plain data only, nothing in the file is run;
+    a file that asks for anything else raises :class:`~qreg3d.data.safe_pickle.UnsafeFileError` (a
+    ValueError) naming the file and the refused global.
     """
+    from .data.safe_pickle import load_torch
+
     path = Path(checkpoint) if checkpoint is not None else DEFAULT_CHECKPOINT
     if not path.is_file():
         raise FileNotFoundError(f"matcher checkpoint {path} not found")
+    blob = load_torch(path, "qreg3d matcher checkpoint")
     try:
-        blob = torch.load(path, map_location="cpu", weights_only=False)
         cfg = blob.get("config", {})
         model_cfg = cfg.get("model", cfg) if isinstance(cfg, dict) else {}
         model = Matcher(**{k: model_cfg[k] for k in ("k", "hidden", "dim", "fpfh_scales") if k in model_cfg})

@@ -12,6 +12,9 @@ default 21 and 34: 9 of the 19 pairs, never trained on; validation and the bench
 
 Outputs in --out: ``last.pt`` (model, optimizer, step, RNG states; ``--resume`` continues from it),
 ``model.pt`` (float32 state_dict + config only, small), ``log.jsonl`` (one line per logged step / validation).
+Both .pt files hold only tensors and plain data (a JSON-able config, the numpy RNG state as a dict of ints)
+and are read back with ``torch.load(weights_only=True)``; the preprocessing cache is one ``.npz`` of plain
+arrays (``allow_pickle=False``): no file this module reads can run code (docs/file-safety.md).
 """
 from __future__ import annotations
 
@@ -26,7 +29,10 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
-from .learned import DEFAULT_FPFH_SCALES, MAX_MATCHES, Matcher, geometry, match, matcher_losses, pose_loss_term
+from .data.io import ENTRY_ERRORS, PointCloudIOError, one_line
+from .data.safe_pickle import load_torch
+from .learned import (DEFAULT_FPFH_SCALES, MAX_MATCHES, Geometry, Matcher, geometry, match, matcher_losses,
+                      pose_loss_term)
 from .preprocess import voxel_downsample
 
 DEFAULTS = {
@@ -73,6 +79,9 @@ def load_config(path=None, **overrides) -> dict:
 class PairData:
     """One registration pair, preprocessed once: keypoint geometry, dense clouds, GT nearest neighbours."""
 
+    FIELDS = ("name", "T", "gs", "gt", "dense_s", "dense_t", "source", "target", "moved", "nn", "radius",
+              "has_pos")  # what __init__ sets (the cache stores exactly these)
+
     def __init__(self, name, source, target, T, voxel, dense_voxel, model_cfg, positive_radius):
         self.name, self.T = name, np.asarray(T, dtype=np.float64)
         src_kp, tgt_kp = voxel_downsample(source, voxel), voxel_downsample(target, voxel)
@@ -87,7 +96,9 @@ class PairData:
 
     @classmethod
     def from_state(cls, state: dict) -> "PairData":
-        """Rebuild from ``vars(pair_data)`` (the cache stores those dicts, not the class)."""
+        """Rebuild from ``vars(pair_data)`` (what the cache stores, as arrays)."""
+        if set(state) != set(cls.FIELDS):
+            raise ValueError(f"cached pair has fields {sorted(state)}, expected {sorted(cls.FIELDS)}")
         obj = cls.__new__(cls)
         obj.__dict__.update(state)
         return obj
@@ -164,26 +175,60 @@ def _data_key(cfg) -> str:
     return hashlib.sha1(json.dumps(keys, sort_keys=True).encode()).hexdigest()[:16]
 
 
+def cache_arrays(data: list[PairData]) -> dict[str, np.ndarray]:
+    """The training pairs as plain arrays: ``"<i>/<field>"`` (``"<i>/gs.points"`` for the geometries)."""
+    arrays = {"count": np.array(len(data))}
+    for i, d in enumerate(data):
+        for k, v in vars(d).items():
+            if isinstance(v, Geometry):
+                arrays.update({f"{i}/{k}.{f}": np.asarray(a) for f, a in vars(v).items()})
+            else:
+                arrays[f"{i}/{k}"] = np.asarray(v)
+    return arrays
+
+
+def pairs_from_cache(arrays) -> list[PairData]:
+    """Inverse of :func:`cache_arrays` (``arrays``: a mapping such as an open ``np.load`` of the .npz)."""
+    states = [{} for _ in range(int(arrays["count"]))]
+    for key in arrays.keys():
+        if key == "count":
+            continue
+        i, field = key.split("/", 1)
+        value = arrays[key]
+        if "." in field:
+            name, part = field.split(".", 1)
+            states[int(i)].setdefault(name, {})[part] = value
+        else:
+            states[int(i)][field] = value.item() if value.ndim == 0 else value
+    for s in states:
+        for name in ("gs", "gt"):
+            s[name] = Geometry(**s[name])
+    return [PairData.from_state(s) for s in states]
+
+
 def load_training_data(cfg, log=print) -> list[PairData]:
     """:func:`build_training_data`, cached in ``cfg["cache_dir"]`` (None: no cache) under a config hash:
     the preprocessing (FPFH at three radii, neighbourhoods, GT neighbours) of 50 pairs takes minutes and is
-    the same for every seed and both configurations."""
-    import pickle
+    the same for every seed and both configurations.
 
+    The cache is one ``.npz`` of plain arrays, read with ``allow_pickle=False`` (the cache folder may be
+    writable by others: nothing in it can run code); an unreadable or foreign file is rebuilt."""
     if not cfg.get("cache_dir"):
         return build_training_data(cfg)
-    path = Path(cfg["cache_dir"]).expanduser() / f"train-data-{_data_key(cfg)}.pkl"
+    path = Path(cfg["cache_dir"]).expanduser() / f"train-data-{_data_key(cfg)}.npz"
     if path.exists():
-        try:  # plain dicts of arrays: independent of how this module was started (python -m or the CLI)
-            data = [PairData.from_state(d) for d in pickle.loads(path.read_bytes())]
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                data = pairs_from_cache(z)
             log(f"training data from cache {path}")
             return data
-        except Exception as e:  # an unreadable or foreign cache file: rebuild it
-            log(f"ignoring the cache {path} ({type(e).__name__}: {e}); rebuilding")
+        except Exception as e:  # noqa: BLE001 - an unreadable or foreign cache file: rebuild it
+            log(f"ignoring the cache {path} ({one_line(e)}); rebuilding")
     data = build_training_data(cfg)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(f".tmp{np.random.default_rng().integers(1 << 30)}")
-    tmp.write_bytes(pickle.dumps([vars(d) for d in data]))
+    with open(tmp, "wb") as f:
+        np.savez(f, **cache_arrays(data))
     tmp.replace(path)  # atomic: two trainings starting together never read half a file
     return data
 
@@ -272,10 +317,30 @@ def evaluate(model, pairs, voxel=0.05, dense_voxel=0.025, methods=("qreg",), see
 
 
 # ----------------------------------------------------------------------------- training
+def plain_config(cfg) -> dict:
+    """The config as JSON data (str / int / float / bool / None / list / dict): what a checkpoint stores, so
+    that it loads with ``torch.load(weights_only=True)``; TypeError for anything else."""
+    return json.loads(json.dumps(cfg))
+
+
 def export(model, cfg, path):
     """Small file: float32 state_dict + config."""
     sd = {k: v.detach().to("cpu", torch.float32).clone() for k, v in model.state_dict().items()}
-    torch.save({"state_dict": sd, "config": cfg}, path)
+    torch.save({"state_dict": sd, "config": plain_config(cfg)}, path)
+
+
+def resume_from(path, model, opt, rng) -> int:
+    """Restore model, optimizer and RNG states from a ``last.pt`` (``torch.load(weights_only=True)``);
+    returns its step. PointCloudIOError (UnsafeFileError for a file that asks to run code) naming the file."""
+    ck = load_torch(path, "qreg3d training checkpoint")
+    try:
+        model.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["optimizer"])
+        rng.bit_generator.state = ck["numpy_rng"]
+        torch.set_rng_state(ck["torch_rng"])
+        return int(ck["step"])
+    except ENTRY_ERRORS + (RuntimeError,) as e:
+        raise PointCloudIOError(f"{path}: not a qreg3d training checkpoint ({one_line(e)})") from None
 
 
 def train(cfg, out_dir, resume=False, log=print):
@@ -289,12 +354,7 @@ def train(cfg, out_dir, resume=False, log=print):
     step = 0
     last = out / "last.pt"
     if resume and last.exists():
-        ck = torch.load(last, map_location="cpu", weights_only=False)
-        model.load_state_dict(ck["model"])
-        opt.load_state_dict(ck["optimizer"])
-        step = ck["step"]
-        rng.bit_generator.state = ck["numpy_rng"]
-        torch.set_rng_state(ck["torch_rng"])
+        step = resume_from(last, model, opt, rng)
         log(f"resumed from {last} at step {step}")
     t0 = time.perf_counter()
     data = load_training_data(cfg, log)
@@ -306,8 +366,9 @@ def train(cfg, out_dir, resume=False, log=print):
     logf = open(out / "log.jsonl", "a")
 
     def save():
-        torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(), "step": step, "config": cfg,
-                    "numpy_rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state()}, last)
+        torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(), "step": step,
+                    "config": plain_config(cfg), "numpy_rng": rng.bit_generator.state,
+                    "torch_rng": torch.get_rng_state()}, last)
 
     try:
         from tqdm import tqdm  # the torch extra installs it; without it: log lines only
@@ -381,7 +442,11 @@ def main(argv=None):
     ap.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
     args = ap.parse_args(argv)
     cfg = load_config(args.config, seed=args.seed, steps=args.steps)
-    train(cfg, args.out, resume=args.resume)
+    try:
+        train(cfg, args.out, resume=args.resume)
+    except PointCloudIOError as e:  # a bad or unsafe --resume checkpoint: one line, exit 2 (as the CLI)
+        print(f"qreg3d train: error: {e}", file=sys.stderr)
+        return 2
     return 0
 
 

@@ -16,6 +16,7 @@ from .io import (
 from .kitti import load_kitti
 from .modelnet import load_modellonet, load_modelnet
 from .pairs import BenchPair
+from .safe_pickle import UnsafeFileError
 from .stanford import load_bunny
 from .suites import (
     load_synthetic_indoor,
@@ -42,6 +43,7 @@ __all__ = [
     "BenchPair",
     "DATASETS",
     "PointCloudIOError",
+    "UnsafeFileError",
     "load_3dlomatch",
     "load_3dmatch",
     "load_bunny",

@@ -2,12 +2,15 @@
 
 Every reader returns plain numpy arrays; every malformed file raises
 :class:`PointCloudIOError` with one line naming the file and the problem.
-Values (NaN/inf, rigidity of a rotation) are not checked here.
+Values (NaN/inf, rigidity of a rotation) are not checked here.  Sizes a header
+declares are checked against the file size before anything is allocated, and
+no reader runs code from a file: pickles (.pth) go through the restricted
+unpickler of :mod:`qreg3d.data.safe_pickle` (docs/file-safety.md).
 """
 
 from __future__ import annotations
 
-import pickle
+import math
 import zipfile
 from pathlib import Path
 
@@ -17,6 +20,7 @@ __all__ = ["PointCloudIOError", "read_points", "write_points",
            "read_correspondences", "read_transform", "write_transform"]
 
 TEXT_EXTS = (".xyz", ".txt", ".csv", ".pts")
+POINT_EXTS = (".ply", ".pcd", ".npy", ".npz", ".bin", ".pth") + TEXT_EXTS
 
 # headers written by write_points (float32 x y z, binary little endian)
 _PLY_HEAD = ("ply\nformat binary_little_endian 1.0\nelement vertex {n}\n"
@@ -34,21 +38,74 @@ _PLY_TYPES = {
 }
 
 
+# legacy torch.save files start with this pickled number (then the protocol, a sys-info dict, the object)
+_TORCH_MAGIC = 0x1950A86A20F9469CFC6C
+_LZF_MAX_RATIO = 88  # an LZF back-reference of 3 bytes yields at most 264 bytes
+_DEFLATE_MAX_RATIO = 1100  # deflate expands at most ~1032 x
+
+
 class PointCloudIOError(ValueError):
     """A file could not be read or written as requested."""
+
+
+# what reading a malformed entry of safely loaded content (metadata, a checkpoint) may raise
+ENTRY_ERRORS = (KeyError, IndexError, TypeError, ValueError, AttributeError, OverflowError, RecursionError)
 
 
 def _fail(path, msg: str):
     raise PointCloudIOError(f"{path}: {msg}")
 
 
-def _check_file(path) -> Path:
+def one_line(e: BaseException, limit: int = 200) -> str:
+    """``Type: message`` of an exception, on one line and at most ``limit`` characters of message."""
+    return f"{type(e).__name__}: {' '.join(str(e).split())[:limit]}"
+
+
+def small_array(value, shape: tuple) -> np.ndarray:
+    """``value`` (an array, or nested lists / tuples of numbers from safely loaded data) as a float64 array of
+    ``shape``. Nested lists are counted before numpy expands them: lists that share references can stand for
+    2**30 numbers in 30 objects. ValueError / TypeError otherwise."""
+    size = math.prod(shape)
+    if not isinstance(value, np.ndarray):
+        stack, seen = [value], 0
+        while stack:
+            v = stack.pop()
+            seen += 1
+            if seen > 2 * size + 8:
+                raise ValueError(f"expected {size} numbers, got a larger nested structure")
+            if isinstance(v, (list, tuple)):
+                stack.extend(v)
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.size != size:
+        raise ValueError(f"expected {size} numbers, got shape {arr.shape}")
+    return arr.reshape(shape)
+
+
+def read_text(path) -> str:
+    """A text file's content; undecodable bytes are replaced (and then fail as malformed values)."""
+    try:
+        return Path(path).read_bytes().decode("utf-8", errors="replace")
+    except OSError as e:
+        raise PointCloudIOError(f"{path}: cannot read ({e.strerror or e})") from None
+
+
+def _check_file(path, exts=None, what="") -> Path:
+    """An existing, non-empty regular file with one of ``exts`` (None: any extension)."""
     path = Path(path)
     if not path.exists():
         _fail(path, "file not found")
     if not path.is_file():
         _fail(path, "not a regular file")
+    if exts is not None and path.suffix.lower() not in exts:
+        _fail(path, f"unknown {what} extension '{path.suffix.lower()}'")
+    if path.stat().st_size == 0:
+        _fail(path, "empty file")
     return path
+
+
+def _count(tok: str) -> int | None:
+    """A non-negative decimal count from a header token, else None."""
+    return int(tok) if tok.isascii() and tok.isdigit() else None
 
 
 def _as_points(arr, path) -> np.ndarray:
@@ -59,6 +116,22 @@ def _as_points(arr, path) -> np.ndarray:
     if not (np.issubdtype(arr.dtype, np.number) and not np.iscomplexobj(arr)):
         _fail(path, f"expected a real numeric array, got dtype {arr.dtype}")
     return np.ascontiguousarray(arr[:, :3], dtype=np.float64)
+
+
+def _data_lines(path, body: bytes, declared: int, what: str) -> list:
+    """Non-blank lines of an ascii body; more lines than the header declares is an error."""
+    lines = [ln for ln in body.splitlines() if ln.strip()]
+    if len(lines) > declared:
+        _fail(path, f"{what} holds {len(lines)} data lines, more than the {declared} the header declares")
+    return lines
+
+
+def _check_trailing(path, data: bytes, end: int, record: int, what: str) -> None:
+    """Binary data must end where the header says (a stray final newline is tolerated)."""
+    extra = len(data) - end
+    if extra > 0 and (extra >= max(record, 1) or data[end:].strip()):
+        _fail(path, f"{extra} bytes after the end of the {what} the header declares "
+                    "(does the header count too few points?)")
 
 
 def _ascii_rows(path, lines, n: int, ncols: int, what: str) -> np.ndarray:
@@ -97,8 +170,8 @@ def _read_ply(path: Path) -> np.ndarray:
             continue
         if tok[0] == "format" and len(tok) >= 2:
             fmt = tok[1]
-        elif tok[0] == "element" and len(tok) == 3 and tok[2].isdigit():
-            elements.append([tok[1], int(tok[2]), []])
+        elif tok[0] == "element" and len(tok) == 3 and _count(tok[2]) is not None:
+            elements.append([tok[1], _count(tok[2]), []])
         elif tok[0] == "property" and elements and len(tok) in (3, 5):
             ptype = None if tok[1] == "list" else _PLY_TYPES.get(tok[1])
             if tok[1] != "list" and ptype is None:
@@ -121,20 +194,26 @@ def _read_ply(path: Path) -> np.ndarray:
         _fail(path, "PLY vertex element with list properties is not supported")
     cols = [pnames.index(c) for c in "xyz"]
 
-    if fmt == "ascii":
-        skip = sum(e[1] for e in elements[:vi])  # one line per element entry
-        lines = data[body:].split(b"\n", skip + n)[skip:skip + n]
-        return _as_points(_ascii_rows(path, lines, n, len(props), "PLY vertex")[:, cols], path)
+    if fmt == "ascii":  # one line per element entry
+        lines = _data_lines(path, data[body:], sum(e[1] for e in elements), "PLY")
+        skip = sum(e[1] for e in elements[:vi])
+        return _as_points(_ascii_rows(path, lines[skip:skip + n], n, len(props), "PLY vertex")[:, cols], path)
 
-    bo = orders[fmt]
-    offset = body
-    for name, count, eprops in elements[:vi]:  # skip fixed-size elements
-        if any(t is None for _, t in eprops):
-            _fail(path, f"binary PLY element '{name}' with list properties "
-                        "precedes 'vertex'; cannot skip it")
-        offset += count * sum(np.dtype(t).itemsize for _, t in eprops)
-    dtype = np.dtype([(f"p{i}", bo + t) for i, (_, t) in enumerate(props)])
+    # bytes per element, None where list properties make the size unknown before parsing
+    sizes = [None if any(t is None for _, t in ep) else c * sum(np.dtype(t).itemsize for _, t in ep)
+             for _, c, ep in elements]
+    if None in sizes[:vi]:
+        name = elements[sizes.index(None)][0]
+        _fail(path, f"binary PLY element '{name}' with list properties precedes 'vertex'; cannot skip it")
+    offset = body + sum(sizes[:vi])
+    dtype = np.dtype([(f"p{i}", orders[fmt] + t) for i, (_, t) in enumerate(props)])
     rec = _records(path, data, dtype, n, offset, "PLY vertex data")
+    if None not in sizes[vi + 1:]:  # every element has a known size: the file must end with the last one
+        end = offset + sum(sizes[vi:])
+        if end > len(data):
+            _fail(path, f"truncated PLY data: the header declares {end - body} data bytes, "
+                        f"have {len(data) - body}")
+        _check_trailing(path, data, end, dtype.itemsize, "PLY elements")
     return np.stack([rec[f"p{c}"].astype(np.float64) for c in cols], axis=1)
 
 
@@ -187,48 +266,55 @@ def _read_pcd(path: Path) -> np.ndarray:
             hdr[tok[0].upper()] = tok[1:]
     try:
         fields = hdr["FIELDS"]
-        sizes = [int(s) for s in hdr["SIZE"]]
+        sizes = [_count(s) for s in hdr["SIZE"]]
         types = [t.upper() for t in hdr["TYPE"]]
-        counts = [int(c) for c in hdr.get("COUNT", ["1"] * len(fields))]
-        npts = int(hdr["POINTS"][0]) if "POINTS" in hdr else (
-            int(hdr["WIDTH"][0]) * int(hdr.get("HEIGHT", ["1"])[0]))
+        counts = [_count(c) for c in hdr.get("COUNT", ["1"] * len(fields))]
+        npts = _count(hdr["POINTS"][0]) if "POINTS" in hdr else (
+            _count(hdr["WIDTH"][0]) * _count(hdr.get("HEIGHT", ["1"])[0]))
         mode = hdr["DATA"][0].lower()
-    except (KeyError, IndexError, ValueError) as e:
-        _fail(path, f"bad or incomplete PCD header ({e!r})")
+    except (KeyError, IndexError, TypeError) as e:  # TypeError: a count that is not a number
+        _fail(path, f"bad or incomplete PCD header ({type(e).__name__}: {e})")
+    if npts is None or None in sizes or None in counts:
+        _fail(path, "bad PCD header: POINTS/WIDTH/HEIGHT/SIZE/COUNT must be non-negative integers")
     if not len(fields) == len(sizes) == len(types) == len(counts):
         _fail(path, "PCD FIELDS/SIZE/TYPE/COUNT lengths differ")
     if not {"x", "y", "z"} <= set(fields):
         _fail(path, f"PCD has no x/y/z fields (has {fields})")
-    try:
-        codes = [np.dtype(f"<{t.lower()}{s}") for t, s in zip(types, sizes)]
-    except TypeError:
-        _fail(path, f"unsupported PCD TYPE/SIZE {types}/{sizes}")
+    if any(k < 1 for k in counts) or not all(
+            (t in ("I", "U") and s in (1, 2, 4, 8)) or (t == "F" and s in (4, 8)) for t, s in zip(types, sizes)):
+        _fail(path, f"unsupported PCD TYPE/SIZE/COUNT {types}/{sizes}/{counts}")
+    codes = [np.dtype(f"<{t.lower()}{s}") for t, s in zip(types, sizes)]
     cols = [fields.index(c) for c in "xyz"]
+    record = sum(c.itemsize * k for c, k in zip(codes, counts))
 
     if mode == "ascii":
         starts = np.cumsum([0] + counts)  # token column of each field
-        vals = _ascii_rows(path, data[pos:].splitlines(), npts, int(starts[-1]), "PCD ascii")
+        lines = _data_lines(path, data[pos:], npts, "PCD ascii data")
+        vals = _ascii_rows(path, lines, npts, int(starts[-1]), "PCD ascii")
         return _as_points(vals[:, starts[cols]], path)
 
     if mode == "binary":
         dtype = np.dtype([(f"f{i}", c, (k,)) for i, (c, k) in enumerate(zip(codes, counts))])
         rec = _records(path, data, dtype, npts, pos, "PCD binary data")
+        _check_trailing(path, data, pos + npts * dtype.itemsize, dtype.itemsize, "PCD binary data")
         return np.stack([rec[f"f{c}"][:, 0].astype(np.float64) for c in cols], axis=1)
 
     if mode == "binary_compressed":
         if len(data) - pos < 8:
             _fail(path, "truncated PCD: missing compressed size words")
-        csize, usize = np.frombuffer(data, "<u4", count=2, offset=pos)
-        comp = data[pos + 8:pos + 8 + int(csize)]
+        csize, usize = (int(v) for v in np.frombuffer(data, "<u4", count=2, offset=pos))
+        if npts * record != usize:
+            _fail(path, f"PCD uncompressed size {usize} does not match header ({npts * record})")
+        comp = data[pos + 8:pos + 8 + csize]
         if len(comp) < csize:
             _fail(path, f"truncated PCD: {csize} compressed bytes declared, have {len(comp)}")
+        if usize > _LZF_MAX_RATIO * csize:  # checked before allocating the output
+            _fail(path, f"PCD declares {usize} uncompressed bytes, more than {csize} LZF bytes can hold")
         try:
-            raw = _lzf_decompress(comp, int(usize))
+            raw = _lzf_decompress(comp, usize)
         except ValueError as e:
             _fail(path, str(e))
         widths = [c.itemsize * k * npts for c, k in zip(codes, counts)]
-        if sum(widths) != usize:
-            _fail(path, f"PCD uncompressed size {usize} does not match header ({sum(widths)})")
         starts = np.cumsum([0] + widths)  # fields are stored column by column
         out = [np.frombuffer(raw, codes[c], count=npts * counts[c], offset=int(starts[c]))
                .reshape(npts, counts[c])[:, 0] for c in cols]
@@ -245,59 +331,129 @@ def _read_table(path: Path, allow_count_line: bool = False) -> np.ndarray:
     taken as a column header; a lone integer first row (.pts point count) is
     skipped when allow_count_line.
     """
-    rows = [ln.replace(",", " ").split() for ln in path.read_text(errors="replace").splitlines()
-            if ln.strip() and not ln.lstrip().startswith("#")]
-    if rows and allow_count_line and len(rows[0]) == 1 and rows[0][0].isdigit():
-        rows = rows[1:]  # .pts point count
-    if rows:
-        try:
-            [float(v) for v in rows[0]]
-        except ValueError:
-            rows = rows[1:]  # header row such as 'x,y,z'
-    if not rows:
+    text = read_text(path)
+    numbered = [(k, ln.replace(",", " ").split()) for k, ln in enumerate(text.splitlines(), 1)
+                if ln.strip() and not ln.lstrip().startswith("#")]
+    if numbered and allow_count_line and len(numbered[0][1]) == 1 and _count(numbered[0][1][0]) is not None:
+        numbered = numbered[1:]  # .pts point count
+    if numbered and not all(_is_number(v) for v in numbered[0][1]):
+        numbered = numbered[1:]  # header row such as 'x,y,z'
+    if not numbered:
         return np.empty((0, 0))
-    ncols = len(rows[0])
-    if any(len(r) != ncols for r in rows):
-        _fail(path, f"rows have different numbers of columns (first row has {ncols})")
+    first, ncols = numbered[0][0], len(numbered[0][1])
+    for k, row in numbered:
+        if len(row) != ncols:
+            _fail(path, f"line {k} has {len(row)} values, line {first} has {ncols} "
+                        "(rows have different numbers of columns)")
     try:
-        return np.array(rows, dtype=np.float64)
+        return np.array([row for _, row in numbered], dtype=np.float64)
+    except ValueError:  # name the first bad value (numpy may also refuse what float() reads, e.g. '1_0')
+        k, bad = next(((k, v) for k, row in numbered for v in row if not _is_number(v)), (None, None))
+        _fail(path, f"line {k}: non-numeric value {bad[:40]!r} in text data" if bad is not None
+              else "non-numeric value in text data")
+
+
+def _is_number(tok: str) -> bool:
+    try:
+        float(tok)
     except ValueError:
-        _fail(path, "non-numeric value in text data")
+        return False
+    return True
+
+
+def _npy_array(path, open_member, size: int) -> np.ndarray:
+    """Read one .npy stream (``open_member()`` opens it, ``size`` bytes long) after checking that its
+    header's shape fits in those bytes: numpy allocates the whole array before reading."""
+    fmt = np.lib.format
+    with open_member() as f:
+        version = fmt.read_magic(f)
+        if version not in ((1, 0), (2, 0)):
+            _fail(path, f"unsupported .npy format version {version}")
+        read_header = fmt.read_array_header_1_0 if version == (1, 0) else fmt.read_array_header_2_0
+        shape, _, dtype = read_header(f)
+        need = math.prod(shape) * dtype.itemsize
+        if any(s < 0 for s in shape):
+            _fail(path, f"bad .npy shape {shape}")
+        if dtype.hasobject:
+            _fail(path, "the .npy data holds Python objects (pickled data is refused)")
+        if need > size - f.tell():
+            _fail(path, f"truncated .npy data: shape {shape} of {dtype} needs {need} bytes, "
+                        f"the file holds {max(size - f.tell(), 0)}")
+    with open_member() as f:
+        return fmt.read_array(f, allow_pickle=False)
 
 
 def _load_array(path: Path, keys: tuple[str, ...]) -> np.ndarray:
     """Array from .npy, or from .npz under one of keys (or its only array)."""
     try:
         if path.suffix.lower() == ".npy":
-            return np.load(path, allow_pickle=False)
-        with np.load(path, allow_pickle=False) as z:
-            for k in keys:
-                if k in z.files:
-                    return z[k]
-            if len(z.files) == 1:
-                return z[z.files[0]]
-            _fail(path, f"npz has no key {'/'.join(keys)} and {len(z.files)} arrays")
+            return _npy_array(path, lambda: open(path, "rb"), path.stat().st_size)
+        with zipfile.ZipFile(path) as z:
+            names = {n[:-4]: n for n in z.namelist() if n.endswith(".npy")}
+            key = next((k for k in keys if k in names), None)
+            if key is None and len(names) != 1:
+                _fail(path, f"npz has no key {'/'.join(keys)} and {len(names)} arrays")
+            info = _zip_member(path, z, names[key] if key is not None else next(iter(names.values())))
+            return _npy_array(path, lambda: z.open(info), info.file_size)
     except PointCloudIOError:
         raise
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
-        _fail(path, f"cannot load numpy file ({e})")
+    except Exception as e:  # noqa: BLE001 - whatever numpy / zipfile raise on a malformed file
+        _fail(path, f"cannot load numpy file ({one_line(e)})")
+
+
+def _zip_member(path, z: zipfile.ZipFile, name: str) -> zipfile.ZipInfo:
+    """The ZipInfo of member ``name``, refused where its declared size could not come from its data."""
+    info = z.getinfo(name)
+    if info.file_size > _DEFLATE_MAX_RATIO * info.compress_size + 64:
+        _fail(path, f"zip member {name} declares {info.file_size} bytes from {info.compress_size} "
+                    "compressed bytes")
+    return info
 
 
 def _read_pth(path: Path) -> np.ndarray:
-    if zipfile.is_zipfile(path):  # torch >= 1.6 format
-        try:
-            import torch
-        except ImportError:
-            _fail(path, "zip-format torch file; install torch to read it")
-        obj = torch.load(path, weights_only=False, map_location="cpu")
-        return np.asarray(obj.numpy() if hasattr(obj, "numpy") else obj)
+    """Legacy torch.save pickle of a numpy array, or a zip torch file of an array or a tensor.
+
+    Numpy content goes through the restricted unpickler (no torch needed); tensors through
+    ``torch.load(weights_only=True)``; anything else is refused without being run.
+    """
+    from .safe_pickle import UnsafeFileError, load_pickle
+
     try:
-        with open(path, "rb") as f:
-            for _ in range(3):  # magic number, protocol version, sys info
-                pickle.load(f)
-            return np.asarray(pickle.load(f))
-    except Exception as e:  # noqa: BLE001 - any unpickling failure is a bad file
-        _fail(path, f"not a legacy torch pickle of a numpy array ({type(e).__name__}: {e})")
+        if zipfile.is_zipfile(path):  # torch >= 1.6 format: the object pickled in <name>/data.pkl
+            with zipfile.ZipFile(path) as z:
+                pkls = [n for n in z.namelist() if n == "data.pkl" or n.endswith("/data.pkl")]
+                if len(pkls) != 1:
+                    _fail(path, f"zip file with {len(pkls)} data.pkl members is not a torch file")
+                obj = load_pickle(path, 1, "torch zip file", data=z.read(_zip_member(path, z, pkls[0])))[0]
+        else:  # magic number, protocol version, sys info, the array (then torch's storage list)
+            magic, _, _, obj = load_pickle(path, 4, "legacy torch pickle of a numpy array")
+            if magic != _TORCH_MAGIC:
+                _fail(path, "not a legacy torch pickle of a numpy array (no torch magic number)")
+    except UnsafeFileError as e:
+        if not e.holds_tensors:
+            raise
+        return _torch_tensor(path)
+    except PointCloudIOError:
+        raise
+    except Exception as e:  # noqa: BLE001 - a corrupt zip
+        _fail(path, f"not a torch file ({one_line(e)})")
+    if not isinstance(obj, np.ndarray):
+        _fail(path, f"holds a {type(obj).__name__}, expected a numpy array or a tensor")
+    return obj
+
+
+def _torch_tensor(path: Path) -> np.ndarray:
+    """A .pth holding a tensor: ``torch.load(weights_only=True)`` (tensors and plain data only)."""
+    from .safe_pickle import load_torch
+
+    try:
+        import torch
+    except ImportError:
+        _fail(path, "the file holds torch tensors; install torch to read it")
+    obj = load_torch(path, "torch file")
+    if not isinstance(obj, torch.Tensor) or obj.is_complex() or obj.dtype == torch.bool:
+        _fail(path, f"holds a {type(obj).__name__}, expected a numpy array or a real-valued tensor")
+    return obj.detach().cpu().to(torch.float64).numpy()
 
 
 def read_points(path) -> np.ndarray:
@@ -306,7 +462,14 @@ def read_points(path) -> np.ndarray:
     Formats by extension: .ply, .pcd, .npy, .npz, .xyz/.txt/.csv/.pts,
     .bin (KITTI float32 x y z r), .pth (legacy torch pickle of an array).
     """
-    path = _check_file(path)
+    path = _check_file(path, POINT_EXTS, "point cloud")
+    pts = _read_any_points(path)
+    if not len(pts):
+        _fail(path, "empty file (no points)")
+    return pts
+
+
+def _read_any_points(path: Path) -> np.ndarray:
     ext = path.suffix.lower()
     if ext == ".ply":
         return _read_ply(path)
@@ -321,9 +484,7 @@ def read_points(path) -> np.ndarray:
         if path.stat().st_size % 16:
             _fail(path, f"KITTI .bin size {path.stat().st_size} is not a multiple of 16 bytes")
         return _as_points(np.fromfile(path, dtype="<f4").reshape(-1, 4), path)
-    if ext == ".pth":
-        return _as_points(_read_pth(path), path)
-    _fail(path, f"unknown point cloud extension '{ext}'")
+    return _as_points(_read_pth(path), path)  # .pth
 
 
 def write_points(path, points) -> None:
@@ -355,14 +516,13 @@ def read_correspondences(path) -> np.ndarray:
     Returns (K, 2) int64 index pairs (source, target) or (K, 6) float64
     (source xyz, target xyz).
     """
-    path = _check_file(path)
-    ext = path.suffix.lower()
-    if ext in (".npy", ".npz"):
+    path = _check_file(path, (".npy", ".npz", ".txt", ".csv"), "correspondence")
+    if path.suffix.lower() in (".npy", ".npz"):
         arr = np.asarray(_load_array(path, ("correspondences", "corr")))
-    elif ext in (".txt", ".csv"):
-        arr = _read_table(path)
     else:
-        _fail(path, f"unknown correspondence extension '{ext}'")
+        arr = _read_table(path)
+    if not arr.size:
+        _fail(path, "empty file (no correspondences)")
     if arr.ndim != 2 or arr.shape[1] not in (2, 6):
         _fail(path, f"correspondences must have 2 (index pairs) or 6 (xyz pairs) "
                     f"columns, got shape {arr.shape}")

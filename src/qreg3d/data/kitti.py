@@ -13,18 +13,18 @@ Every loader yields :class:`~qreg3d.data.pairs.BenchPair` with ``source`` = scan
 """
 from __future__ import annotations
 
-import pickle
 import warnings
 from pathlib import Path
 
 import numpy as np
 
 from ..preprocess import voxel_downsample
-from .io import PointCloudIOError, read_points
+from .io import ENTRY_ERRORS, PointCloudIOError, one_line, read_points, read_text, small_array
 from .pairs import BenchPair
+from .safe_pickle import load_pickle
 
 __all__ = ["read_kitti_poses", "read_kitti_calib", "relative_transform", "select_test_pairs",
-           "load_kitti_samples", "load_kitti_odometry", "load_kitti_metadata", "load_kitti",
+           "load_kitti_samples", "load_kitti_odometry", "load_kitti_metadata", "read_kitti_metadata", "load_kitti",
            "TEST_SEQUENCES", "DEFAULT_VOXEL"]
 
 DEFAULT_VOXEL = 0.3
@@ -36,10 +36,7 @@ FCGF_EXCLUDED = {(8, 15, 58)}
 def read_kitti_poses(path) -> np.ndarray:
     """KITTI poses file -> (N, 4, 4) float64. 12 numbers per line, or 13 with a leading timestamp."""
     path = Path(path)
-    try:
-        rows = [ln.split() for ln in path.read_text().splitlines() if ln.strip() and not ln.startswith("#")]
-    except OSError as e:
-        raise PointCloudIOError(f"{path}: cannot read ({e.strerror})") from None
+    rows = [ln.split() for ln in read_text(path).splitlines() if ln.strip() and not ln.startswith("#")]
     if not rows:
         raise PointCloudIOError(f"{path}: empty poses file")
     ncols = len(rows[0])
@@ -58,10 +55,7 @@ def read_kitti_calib(path, key: str = "Tr") -> np.ndarray:
     """Velodyne -> camera-0 transform (4, 4) from a KITTI ``calib.txt`` (``Tr:`` line; ``Tr_velo_to_cam:`` is
     accepted too) or a file holding only that line (``calib_00_Tr.txt``) or just its 12 numbers."""
     path = Path(path)
-    try:
-        lines = [ln.strip() for ln in path.read_text().splitlines() if ln.strip()]
-    except OSError as e:
-        raise PointCloudIOError(f"{path}: cannot read ({e.strerror})") from None
+    lines = [ln.strip() for ln in read_text(path).splitlines() if ln.strip()]
     vals = None
     for ln in lines:
         name, sep, rest = ln.partition(":")
@@ -233,6 +227,27 @@ def _metadata_file(root: Path, split: str):
                        root / f"{split}.pkl")
 
 
+def read_kitti_metadata(path) -> list[dict]:
+    """GeoTransformer KITTI metadata pickle -> list of dicts seq_id, frame0, frame1 (int), pcd0, pcd1 (str),
+    transform ((4, 4) float64, frame1 into frame0). Pickled content is restricted to numpy arrays and plain
+    data (:mod:`qreg3d.data.safe_pickle`); a malformed entry raises PointCloudIOError naming it."""
+    path = Path(path)
+    (meta,) = load_pickle(path, 1, "metadata pickle")
+    rows = []
+    try:
+        if not isinstance(meta, (list, tuple)):
+            raise TypeError(f"expected a list of dicts, got {type(meta).__name__}")
+        for k, r in enumerate(meta):
+            if not (isinstance(r["pcd0"], str) and isinstance(r["pcd1"], str)):
+                raise TypeError("pcd0 / pcd1 must be strings")
+            T = small_array(r["transform"], (4, 4))
+            rows.append({"seq_id": int(r["seq_id"]), "frame0": int(r["frame0"]), "frame1": int(r["frame1"]),
+                         "pcd0": r["pcd0"], "pcd1": r["pcd1"], "transform": T})
+    except ENTRY_ERRORS as e:
+        raise PointCloudIOError(f"{path}: malformed metadata entry {len(rows)} ({one_line(e, 120)})") from None
+    return rows
+
+
 def load_kitti_metadata(root, *, split="test", voxel_size=None, limit=None, metadata=None) -> list[BenchPair]:
     """GeoTransformer layout: ``<root>/metadata/<split>.pkl`` (list of dicts seq_id, frame0, frame1, transform,
     pcd0, pcd1; ``transform`` maps frame1 (source) into frame0 (target)) and the clouds at ``<root>/<pcd>`` or
@@ -242,15 +257,11 @@ def load_kitti_metadata(root, *, split="test", voxel_size=None, limit=None, meta
     path = Path(metadata) if metadata is not None else _metadata_file(root, split)
     if path is None or not path.is_file():
         raise PointCloudIOError(f"{root}: no metadata/{split}.pkl")
-    try:
-        with open(path, "rb") as f:
-            rows = pickle.load(f)
-    except Exception as e:  # noqa: BLE001
-        raise PointCloudIOError(f"{path}: cannot unpickle metadata ({type(e).__name__}: {e})") from None
+    rows = read_kitti_metadata(path)
     voxel, cache, out, missing, seen = _voxel(voxel_size), {}, [], 0, 0
 
     def find(rel):
-        return _first_file(root / str(rel), root / "data" / str(rel))
+        return _first_file(root / rel, root / "data" / rel)
 
     for r in rows:
         if limit is not None and len(out) >= limit:
@@ -263,8 +274,8 @@ def load_kitti_metadata(root, *, split="test", voxel_size=None, limit=None, meta
         for f in (tgt, src):
             if f not in cache:
                 cache[f] = _load_scan(f, voxel)
-        T = np.asarray(r["transform"], dtype=np.float64)
-        out.append(_pair(r["seq_id"], r["frame0"], r["frame1"], cache[src], cache[tgt], T, {"split": split}))
+        out.append(_pair(r["seq_id"], r["frame0"], r["frame1"], cache[src], cache[tgt], r["transform"],
+                         {"split": split}))
     if missing:
         warnings.warn(f"{path}: skipped {missing} of {seen} KITTI pairs whose cloud files are missing",
                       RuntimeWarning, stacklevel=2)

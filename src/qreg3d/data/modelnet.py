@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from ..preprocess import voxel_downsample
-from .io import PointCloudIOError
+from .io import PointCloudIOError, one_line, read_text
 from .pairs import BenchPair
 
 __all__ = ["MODELNET40_CATEGORIES", "SYMMETRIC_CATEGORIES", "asymmetric_categories", "read_modelnet_txt",
@@ -54,7 +54,7 @@ NOISE_SIGMA, NOISE_CLIP = 0.01, 0.05
 def _names_file(root: Path, *names):
     for n in names:
         if (root / n).is_file():
-            return [ln.strip() for ln in (root / n).read_text().splitlines()
+            return [ln.strip() for ln in read_text(root / n).splitlines()
                     if ln.strip() and not ln.lstrip().startswith("#")]
     return None
 
@@ -74,10 +74,12 @@ def read_modelnet_txt(path) -> tuple[np.ndarray, np.ndarray | None]:
     path = Path(path)
     if not path.is_file():
         raise PointCloudIOError(f"{path}: file not found")
+    if path.stat().st_size == 0:
+        raise PointCloudIOError(f"{path}: empty file")
     try:
-        vals = np.loadtxt(path, delimiter=",", dtype=np.float64, ndmin=2)
+        vals = np.loadtxt(path, delimiter=",", dtype=np.float64, ndmin=2, encoding="latin-1")
     except ValueError as e:
-        raise PointCloudIOError(f"{path}: malformed ModelNet text file ({e})") from None
+        raise PointCloudIOError(f"{path}: malformed ModelNet text file ({one_line(e)})") from None
     if vals.shape[1] < 3:
         raise PointCloudIOError(f"{path}: expected x,y,z[,nx,ny,nz] rows, got {vals.shape[1]} columns")
     return vals[:, :3].copy(), (vals[:, 3:6].copy() if vals.shape[1] >= 6 else None)

@@ -14,7 +14,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from ..preprocess import voxel_downsample
-from .io import PointCloudIOError, read_points
+from .io import PointCloudIOError, read_points, read_text
 from .pairs import BenchPair
 
 __all__ = ["read_conf", "read_poses_4x4", "load_bunny", "DEFAULT_VOXEL"]
@@ -28,12 +28,8 @@ def read_conf(path) -> dict[str, np.ndarray]:
     ``camera`` lines and anything that is not a ``bmesh`` line are ignored.
     """
     path = Path(path)
-    try:
-        lines = path.read_text().splitlines()
-    except OSError as e:
-        raise PointCloudIOError(f"{path}: cannot read ({e.strerror})") from None
     out = {}
-    for n, line in enumerate(lines, 1):
+    for n, line in enumerate(read_text(path).splitlines(), 1):
         tok = line.split()
         if not tok or tok[0] != "bmesh":
             continue
@@ -54,10 +50,18 @@ def read_conf(path) -> dict[str, np.ndarray]:
 
 def read_poses_4x4(path) -> dict[str, np.ndarray]:
     """The derived ``poses_4x4.txt``: a name line followed by 4 rows of 4 numbers, per scan."""
-    rows = [ln.split() for ln in Path(path).read_text().splitlines() if ln.strip() and not ln.startswith("#")]
+    rows = [ln.split() for ln in read_text(path).splitlines() if ln.strip() and not ln.startswith("#")]
+    if len(rows) % 5:
+        raise PointCloudIOError(f"{path}: expected blocks of 5 lines (name + 4x4), got {len(rows)} lines")
     out = {}
     for b in range(0, len(rows), 5):
-        out[rows[b][0]] = np.array(rows[b + 1:b + 5], dtype=np.float64)
+        try:
+            M = np.array(rows[b + 1:b + 5], dtype=np.float64)
+        except ValueError:
+            raise PointCloudIOError(f"{path}: malformed block at line {b + 1}") from None
+        if M.shape != (4, 4) or len(rows[b]) != 1:
+            raise PointCloudIOError(f"{path}: block at line {b + 1} is not a name and a 4x4 matrix")
+        out[rows[b][0]] = M
     return out
 
 

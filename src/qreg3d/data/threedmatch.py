@@ -6,7 +6,6 @@ of fragment i (target).
 from __future__ import annotations
 
 import csv
-import pickle
 import re
 import warnings
 from dataclasses import dataclass
@@ -15,17 +14,15 @@ from pathlib import Path
 import numpy as np
 
 from ..preprocess import voxel_downsample
-from .io import PointCloudIOError, read_points
+from .io import ENTRY_ERRORS, PointCloudIOError, one_line, read_points, read_text, small_array
 from .pairs import BenchPair
+from .safe_pickle import load_pickle
 
 
 def read_gt_log(path) -> dict[tuple[int, int], np.ndarray]:
     """Parse a Redwood/3DMatch ``gt.log``: {(i, j): T_ij (4, 4) float64 mapping j into i}."""
     path = Path(path)
-    try:
-        rows = [line.split() for line in path.read_text().splitlines() if line.strip()]
-    except OSError as e:
-        raise PointCloudIOError(f"{path}: cannot read ({e.strerror})") from None
+    rows = [line.split() for line in read_text(path).splitlines() if line.strip()]
     if len(rows) % 5:
         raise PointCloudIOError(f"{path}: expected blocks of 5 lines (header + 4x4), got {len(rows)} lines")
     out = {}
@@ -110,10 +107,7 @@ def read_gt_info(path) -> dict[tuple[int, int], np.ndarray]:
     Same block format as ``gt.log`` (header line ``i j n``), with a 6x6 matrix: blocks of 7 lines.
     """
     path = Path(path)
-    try:
-        rows = [line.split() for line in path.read_text().splitlines() if line.strip()]
-    except OSError as e:
-        raise PointCloudIOError(f"{path}: cannot read ({e.strerror})") from None
+    rows = [line.split() for line in read_text(path).splitlines() if line.strip()]
     if len(rows) % 7:
         raise PointCloudIOError(f"{path}: expected blocks of 7 lines (header + 6x6), got {len(rows)} lines")
     out = {}
@@ -133,11 +127,7 @@ def read_gt_overlap(path) -> dict[tuple[int, int], float]:
     """Parse a ``gt_overlap.log`` (lines ``i,j,overlap``): {(i, j): overlap}."""
     path = Path(path)
     out = {}
-    try:
-        lines = path.read_text().splitlines()
-    except OSError as e:
-        raise PointCloudIOError(f"{path}: cannot read ({e.strerror})") from None
-    for n, line in enumerate(lines, 1):
+    for n, line in enumerate(read_text(path).splitlines(), 1):
         tok = line.replace(",", " ").split()
         if not tok or tok[0].startswith("#"):
             continue
@@ -225,11 +215,7 @@ def load_shared_pairs(root, *, benchmark="3DMatch", voxel_size=None, limit=None)
 def _read_metadata(path: Path) -> list[dict]:
     """GeoTransformer list-of-dicts or Predator dict-of-lists metadata -> list of uniform dicts
     {scene, i, j, target (rel path), source (rel path), T (4, 4) source -> target, overlap}."""
-    try:
-        with open(path, "rb") as f:
-            meta = pickle.load(f)
-    except Exception as e:  # noqa: BLE001 - any unpickling failure is a bad file
-        raise PointCloudIOError(f"{path}: cannot unpickle metadata ({type(e).__name__}: {e})") from None
+    (meta,) = load_pickle(path, 1, "metadata pickle")  # numpy arrays and plain data only
 
     def frag_id(p):
         m = _FRAG_RE.search(str(p))
@@ -237,24 +223,35 @@ def _read_metadata(path: Path) -> list[dict]:
 
     def T_of(rot, trans):
         T = np.eye(4)
-        T[:3, :3] = np.asarray(rot, dtype=np.float64).reshape(3, 3)
-        T[:3, 3] = np.asarray(trans, dtype=np.float64).reshape(3)
+        T[:3, :3] = small_array(rot, (3, 3))
+        T[:3, 3] = small_array(trans, (3,))
         return T
 
+    def text(v):
+        if not isinstance(v, str):
+            raise TypeError(f"expected a string, got {type(v).__name__}")
+        return v
+
     rows = []
-    if isinstance(meta, dict) and "src" in meta:  # Predator: dict of lists, rot/trans map src into tgt
-        for k in range(len(meta["src"])):
-            src, tgt = str(meta["src"][k]), str(meta["tgt"][k])
-            rows.append(dict(scene=Path(src).parent.name, i=frag_id(tgt), j=frag_id(src), target=tgt, source=src,
-                             T=T_of(meta["rot"][k], meta["trans"][k]),
-                             overlap=float(meta["overlap"][k]) if "overlap" in meta else None))
-    elif isinstance(meta, (list, tuple)):  # GeoTransformer: rotation/translation map pcd1 (src) into pcd0 (ref)
-        for d in meta:
-            rows.append(dict(scene=str(d["scene_name"]), i=int(d["frag_id0"]), j=int(d["frag_id1"]),
-                             target=str(d["pcd0"]), source=str(d["pcd1"]), T=T_of(d["rotation"], d["translation"]),
-                             overlap=float(d["overlap"]) if "overlap" in d else None))
-    else:
-        raise PointCloudIOError(f"{path}: unrecognised metadata (expected a list of dicts or Predator's dict of lists)")
+    k = 0
+    try:
+        if isinstance(meta, dict) and "src" in meta:  # Predator: dict of lists, rot/trans map src into tgt
+            for k in range(len(meta["src"])):
+                src, tgt = text(meta["src"][k]), text(meta["tgt"][k])
+                rows.append(dict(scene=Path(src).parent.name, i=frag_id(tgt), j=frag_id(src), target=tgt,
+                                 source=src, T=T_of(meta["rot"][k], meta["trans"][k]),
+                                 overlap=float(meta["overlap"][k]) if "overlap" in meta else None))
+        elif isinstance(meta, (list, tuple)):  # GeoTransformer: rotation/translation map pcd1 (src) into pcd0 (ref)
+            for k, d in enumerate(meta):
+                rows.append(dict(scene=text(d["scene_name"]), i=int(d["frag_id0"]), j=int(d["frag_id1"]),
+                                 target=text(d["pcd0"]), source=text(d["pcd1"]),
+                                 T=T_of(d["rotation"], d["translation"]),
+                                 overlap=float(d["overlap"]) if "overlap" in d else None))
+        else:
+            raise PointCloudIOError(f"{path}: unrecognised metadata (expected a list of dicts or Predator's "
+                                    "dict of lists)")
+    except ENTRY_ERRORS as e:
+        raise PointCloudIOError(f"{path}: malformed metadata entry {k} ({one_line(e, 120)})") from None
     return rows
 
 
