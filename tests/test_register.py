@@ -179,5 +179,9 @@ def test_every_registered_estimator_conforms():
         assert res.transformation.shape == (4, 4) and res.inliers.dtype == np.int64
         assert set(res.timings) >= {"total"} and res.num_hypotheses >= 1
         assert rotation_error(res.rotation, R) < 2.0, name
-        np.testing.assert_array_equal(res.transformation, again.transformation, err_msg=name)
+        if name == "open3d-ransac":  # Open3D's RANSAC runs its iterations in parallel (OpenMP): under load the
+            # winning sample can differ between calls, so only the peer's accuracy is checked twice
+            assert rotation_error(again.rotation, R) < 2.0, name
+        else:  # our own estimators are bit-for-bit reproducible
+            np.testing.assert_array_equal(res.transformation, again.transformation, err_msg=name)
         assert est.min_correspondences >= 1 and dataclasses.is_dataclass(est.Options)
