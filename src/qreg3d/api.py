@@ -192,7 +192,8 @@ def register(source, target, correspondences, *, method: str = "qreg", scores=No
     elif not np.isfinite(_real_number(inlier_threshold, "inlier_threshold")) or inlier_threshold <= 0:
         raise ValueError(f"inlier_threshold must be a positive finite number, got {inlier_threshold!r}")
 
-    problem = Problem(source, target, p, q, scores, float(inlier_threshold), int(k), int(seed), *trees)
+    problem = Problem(source=source, target=target, p=p, q=q, scores=scores, threshold=float(inlier_threshold),
+                      k=int(k), seed=int(seed), source_tree=trees[0], target_tree=trees[1])
     est = estimator.estimate(problem, opts)
 
     T = np.eye(4)
@@ -200,15 +201,17 @@ def register(source, target, correspondences, *, method: str = "qreg", scores=No
     r2 = squared_residuals(est.R, est.t, p, q)
     inliers = np.flatnonzero(r2 < inlier_threshold**2).astype(np.int64)
     # Trust: a-contrario support test + margin over the best disagreeing hypothesis -> calibrated confidence.
+    t_trust = time.perf_counter()
     trust = assess_pose(est.R, est.t, p, q, float(inlier_threshold), num_tests=max(est.num_hypotheses, 1),
-                        normals_p=match_normals(source, p, trees[0]), normals_q=match_normals(target, q, trees[1]),
+                        normals_p=match_normals(source[problem.neighbours("source")], p),
+                        normals_q=match_normals(target[problem.neighbours("target")], q),
                         support=est.support, runner_up=est.runner_up)
     confidence = 0.0 if est.message else trust.confidence
     reasons = [est.message] if est.message else []
     if not est.message and confidence < RELIABLE_CONFIDENCE:
         reasons.append(_low_confidence_message(trust))
     message = "; ".join(reasons)
-    timings = dict(est.timings, total=time.perf_counter() - start)
+    timings = dict(est.timings, trust=time.perf_counter() - t_trust, total=time.perf_counter() - start)
     return RegistrationResult(
         transformation=T, inliers=inliers, num_inliers=len(inliers), fitness=len(inliers) / len(p),
         inlier_rmse=float(np.sqrt(r2[inliers].mean())) if len(inliers) else 0.0,

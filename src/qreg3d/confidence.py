@@ -6,7 +6,8 @@ the a-contrario model of Moisan & Stival (2004, AC-RANSAC / ORSA) the support is
 would collect if the matches carried no information:
 
 * an inlier must agree in position (``|R p_i + t - q_i| < tau``) and in surface orientation: the PCA normals
-  of the two points, the source one rotated by R, within ``NORMAL_ANGLE`` degrees (sign-free).  True matches
+  of the two points (from the k = 50 neighbourhoods of the surface fits; k = 16 kept only 74-83 % of true
+  3DMatch matches within 30 deg, k = 50 80-95 %), the source one rotated by R, within ``NORMAL_ANGLE`` degrees (sign-free).  True matches
   mostly agree (PCA normals of true matches differ by 7.8 deg median, docs/design.md), chance ones mostly not;
 * null hypothesis: the target side of each match is one of the K matched target points drawn at random (the
   matches are shuffled).  Under the pose, match i is then a chance inlier with probability
@@ -32,14 +33,12 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.stats import binom
 
-from .surface import neighbourhoods, pca_frames
+from .surface import pca_frames
 
 __all__ = ["Trust", "assess_pose", "calibrated_confidence", "chance_inlier_probability", "log10_nfa",
            "match_normals", "runner_up_support", "spread_count", "support_and_runner_up"]
 
 NORMAL_ANGLE = 30.0  # degrees; an inlier's two normals must agree this well (sign-free)
-NORMAL_NEIGHBOURS = 50  # PCA normals of the matched points from this many neighbours (k = 16: 74-83 % of true
-# 3DMatch matches within 30 deg; k = 50: 80-95 %)
 RADIUS_FRACTIONS = (0.25, 0.5, 1.0)  # the a-contrario test runs at these fractions of the inlier threshold
 SPREAD_RADIUS = 2.0  # inliers closer than this many thresholds (source side) count once
 FAR_DISPLACEMENT = 3.0  # a hypothesis "disagrees" when it moves the matched points by > 3 thresholds (RMS)
@@ -80,11 +79,9 @@ class Trust:
         return {k: getattr(self, k) for k in self.__dataclass_fields__}
 
 
-def match_normals(cloud: np.ndarray, centres: np.ndarray, tree: cKDTree | None = None,
-                  k: int = NORMAL_NEIGHBOURS) -> np.ndarray:
-    """(K, 3) unit PCA normals (sign arbitrary) of ``cloud`` (N, 3) around ``centres`` (K, 3)."""
-    idx, _ = neighbourhoods(cloud, centres, min(k, len(cloud)), tree)
-    return np.asarray(pca_frames(cloud[idx], centres).normals)
+def match_normals(patches: np.ndarray, centres: np.ndarray) -> np.ndarray:
+    """(K, 3) unit PCA normals (sign arbitrary) of the neighbourhoods ``patches`` (K, k, 3) around ``centres``."""
+    return np.asarray(pca_frames(patches, centres).normals)
 
 
 def chance_inlier_probability(p_moved: np.ndarray, q: np.ndarray, radii, n_moved=None, n_q=None,

@@ -12,6 +12,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ..surface import neighbourhoods
+
 
 @dataclass
 class Problem:
@@ -24,6 +26,7 @@ class Problem:
         threshold: inlier distance (units of the clouds).
         k: neighbourhood size for local surface fits.  seed: seed of any randomised step.
         source_tree, target_tree: kd-trees of the clouds, built once per registration.
+        :meth:`neighbours` gives the k-neighbourhoods of the matched points, also computed once.
     """
 
     source: np.ndarray
@@ -36,6 +39,16 @@ class Problem:
     seed: int
     source_tree: cKDTree
     target_tree: cKDTree
+    _neighbours: dict = field(default_factory=dict, repr=False)
+
+    def neighbours(self, side: str) -> np.ndarray:
+        """(K, k) int64 indices of the k nearest points of the cloud around each p (``side="source"``) or q
+        (``"target"``); computed once per registration and shared by the estimator and the trust assessment."""
+        if side not in self._neighbours:
+            cloud, tree, centres = ((self.source, self.source_tree, self.p) if side == "source"
+                                    else (self.target, self.target_tree, self.q))
+            self._neighbours[side] = neighbourhoods(cloud, centres, self.k, tree)[0]
+        return self._neighbours[side]
 
 
 @dataclass

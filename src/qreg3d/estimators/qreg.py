@@ -11,8 +11,7 @@ from ..confidence import support_and_runner_up
 from ..hypotheses import PROPER_SIGNS, consistent_spectra, distinct_spectrum, hypotheses_from_frames
 from ..refine import multi_start_local_optimisation
 from ..scoring import score_hypotheses
-from ..surface import (curvature_frames, fit_local_quadrics, local_frames, neighbourhoods,
-                       orient_axes_by_moments, pca_frames)
+from ..surface import curvature_frames, fit_local_quadrics, local_frames, orient_axes_by_moments, pca_frames
 
 FRAME_KINDS = {  # patches (K, k, 3), centres (K, 3) -> Frames
     "quadric": lambda patches, centres: local_frames(fit_local_quadrics(patches, centres)),  # section 3.1
@@ -69,10 +68,8 @@ class PatchFrames:
 def correspondence_frames(problem: Problem, signs: str = "enumerate", kind: str = "quadric") -> PatchFrames:
     """Local frames around both points of every correspondence (section 3.1: ``kind="quadric"``)."""
     sides = []
-    for cloud, tree, centres in ((problem.source, problem.source_tree, problem.p),
-                                 (problem.target, problem.target_tree, problem.q)):
-        idx, _ = neighbourhoods(cloud, centres, problem.k, tree)
-        patches = cloud[idx]
+    for cloud, centres, side in ((problem.source, problem.p, "source"), (problem.target, problem.q, "target")):
+        patches = cloud[problem.neighbours(side)]
         frames = FRAME_KINDS[kind](patches, centres)
         axes = orient_axes_by_moments(frames.axes, patches, centres) if signs == "moments" else frames.axes
         sides.append((axes, frames))

@@ -13,7 +13,7 @@ import numpy as np
 from ..confidence import support_and_runner_up
 from ..refine import kabsch, multi_start_local_optimisation
 from ..scoring import score_hypotheses, squared_residuals
-from ..surface import fit_local_quadrics, local_frames, neighbourhoods
+from ..surface import fit_local_quadrics, local_frames
 from .base import Estimate, Problem
 
 
@@ -120,8 +120,7 @@ class RLOptions(RANSACOptions):
 
 def target_normals(problem: Problem) -> np.ndarray:
     """(K, 3) unit normals of the local quadrics fitted around the target points ``problem.q``."""
-    idx, _ = neighbourhoods(problem.target, problem.q, problem.k, problem.target_tree)
-    return local_frames(fit_local_quadrics(problem.target[idx], problem.q)).normals
+    return local_frames(fit_local_quadrics(problem.target[problem.neighbours("target")], problem.q)).normals
 
 
 class RL:
