@@ -134,6 +134,9 @@ def main():
         print(markdown_table(header, summary_rows(rows, lambda r: r["split"])))
         print()
         print(markdown_table(header, summary_rows(rows, lambda r: f"{r['split']} {r['group']}")))
+        print("\nby input: extreme ratios (GT + outliers at 0.2-0.3 %) against the rest\n")
+        extreme = lambda r: r["name"].endswith(("/gt-0.3%", "/gt-0.2%"))  # noqa: E731
+        print(markdown_table(header, summary_rows(rows, lambda r: "gt 0.2-0.3 %" if extreme(r) else "all other")))
         worst = sorted((r for r in rows if not r["correct"]), key=lambda r: -r["confidence"])[:8]
         print("\nmost confident wrong poses:\n")
         print(evidence_table(worst))
@@ -154,12 +157,14 @@ def main():
             for label, g in MOVES.items():
                 moved = [run_case(c, method=method, transform=g) for c in cases]
                 flips = sum(a["reliable"] != b["reliable"] for a, b in zip(rows, moved))
+                changed = [a["name"] for a, b in zip(rows, moved) if abs(a["confidence"] - b["confidence"]) > 1e-3]
                 dconf = max(abs(a["confidence"] - b["confidence"]) for a, b in zip(rows, moved))
                 dcorr = sum(a["correct"] != b["correct"] for a, b in zip(rows, moved))
-                move_rows.append([label, len(cases), flips, f"{dconf:.2g}", dcorr,
-                                  sum(b["reliable"] and not b["correct"] for b in moved)])
-            print(markdown_table(["move", "cases", "reliable flips", "max |confidence change|",
-                                  "correctness changes", "wrong & reliable"], move_rows))
+                move_rows.append([label, len(cases), flips, len(changed), f"{dconf:.2g}", dcorr,
+                                  sum(b["reliable"] and not b["correct"] for b in moved), ", ".join(changed)])
+            print(markdown_table(["move", "cases", "reliable flips", "confidence changed > 1e-3",
+                                  "max |confidence change|", "correctness changes", "wrong & reliable",
+                                  "changed cases"], move_rows))
     print(f"\ntotal {time.perf_counter() - t0:.0f} s")
 
 

@@ -8,8 +8,10 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .checks import as_points, integer, real_number
 from .confidence import RELIABLE_CONFIDENCE, assess_pose, match_normals
 from .estimators import Problem, get_estimator
+from .preprocess import median_spacing
 from .scoring import squared_residuals
 
 THRESHOLD_SPACINGS = 5.0  # default inlier threshold = 5 x median point spacing (docs/design.md)
@@ -64,28 +66,6 @@ class RegistrationResult:
                 "timings": self.timings, "diagnostics": self.diagnostics}
 
 
-def as_points(x, name: str) -> np.ndarray:
-    """(N, 3) float64 array from a numpy array, torch tensor or open3d PointCloud (imported lazily)."""
-    module = type(x).__module__
-    if module.startswith("open3d"):
-        x = np.asarray(x.points)
-    elif module.startswith("torch"):
-        x = x.detach().cpu().numpy()
-    try:
-        a = np.asarray(x)
-    except Exception as e:  # ragged lists and the like
-        raise TypeError(f"{name}: cannot convert {type(x).__name__} to an array ({e})") from None
-    if a.dtype.kind not in "fiu":
-        raise TypeError(f"{name}: expected a real-valued (N, 3) array, got dtype {a.dtype}")
-    if a.ndim != 2 or a.shape[1] != 3:
-        raise ValueError(f"{name}: expected shape (N, 3), got {a.shape}")
-    a = a.astype(np.float64)
-    bad = ~np.isfinite(a).all(axis=1)
-    if bad.any():
-        raise ValueError(f"{name}: {bad.sum()} point(s) contain NaN or inf (first at row {np.argmax(bad)})")
-    return a
-
-
 def _correspondence_points(correspondences, source, target):
     """(p, q) coordinates (K, 3) from index pairs (K, 2) or a pair of coordinate arrays."""
     if isinstance(correspondences, (tuple, list)) and len(correspondences) == 2:
@@ -109,33 +89,6 @@ def _correspondence_points(correspondences, source, target):
             raise ValueError(f"correspondences: {out.sum()} {side} index(es) out of range [0, {len(cloud)}), "
                              f"first at row {i}: {c[i, col]}")
     return source[c[:, 0]], target[c[:, 1]]
-
-
-def median_spacing(cloud: np.ndarray, tree: cKDTree | None = None, sample: int = 2000) -> float:
-    """Median distance from a point to its nearest *distinct* point, on an evenly strided sample.
-
-    Duplicated points (a cloud saved twice, repeated returns) are skipped: up to 15 copies of a point are
-    looked past.  0.0 when no sampled point has a distinct neighbour."""
-    idx = np.linspace(0, len(cloud) - 1, min(sample, len(cloud))).astype(np.int64)
-    d, _ = (cKDTree(cloud) if tree is None else tree).query(cloud[idx], k=min(16, len(cloud)), workers=-1)
-    d = d.reshape(len(idx), -1)
-    distinct = d > 0
-    has = distinct.any(axis=1)
-    d = d[has, np.argmax(distinct[has], axis=1)]
-    return float(np.median(d)) if len(d) else 0.0
-
-
-def _real_number(x, name: str) -> float:
-    """float(x) for a real number (not a string or bool), else TypeError naming ``name``."""
-    if isinstance(x, (bool, np.bool_)) or not isinstance(x, (int, float, np.integer, np.floating)):
-        raise TypeError(f"{name} must be a number, got {type(x).__name__} {x!r}")
-    return float(x)
-
-
-def _integer(x, name: str) -> int:
-    if isinstance(x, (bool, np.bool_)) or not isinstance(x, (int, np.integer)):
-        raise TypeError(f"{name} must be an integer, got {type(x).__name__} {x!r}")
-    return int(x)
 
 
 def register(source, target, correspondences, *, method: str = "qreg", scores=None,
@@ -166,9 +119,9 @@ def register(source, target, correspondences, *, method: str = "qreg", scores=No
     opts = estimator.Options(**options)
 
     source, target = as_points(source, "source"), as_points(target, "target")
-    if _integer(k, "k") < 9:
+    if integer(k, "k") < 9:
         raise ValueError(f"k must be an integer >= 9 (8 quadric coefficients), got {k!r}")
-    seed = _integer(seed, "seed")
+    seed = integer(seed, "seed")
     for cloud, name in ((source, "source"), (target, "target")):
         if len(cloud) < k:
             raise ValueError(f"{name}: {len(cloud)} points are too few for k={k} neighbours")
@@ -189,7 +142,7 @@ def register(source, target, correspondences, *, method: str = "qreg", scores=No
         if inlier_threshold <= 0:
             raise ValueError("inlier_threshold: cannot derive a default, the clouds have no distinct points "
                              "(every sampled point coincides with all its neighbours); pass inlier_threshold=")
-    elif not np.isfinite(_real_number(inlier_threshold, "inlier_threshold")) or inlier_threshold <= 0:
+    elif not np.isfinite(real_number(inlier_threshold, "inlier_threshold")) or inlier_threshold <= 0:
         raise ValueError(f"inlier_threshold must be a positive finite number, got {inlier_threshold!r}")
 
     problem = Problem(source=source, target=target, p=p, q=q, scores=scores, threshold=float(inlier_threshold),
@@ -259,12 +212,6 @@ def register_clouds(source, target, *, voxel_size: float, method: str = "qreg", 
         raise ValueError(f"voxel_size must be a positive number, got {voxel_size!r}")
     source, target = as_points(source, "source"), as_points(target, "target")
     start = time.perf_counter()
-    for cloud, name in ((source, "source"), (target, "target")):
-        spacing = median_spacing(cloud) if len(cloud) > 1 else 0.0
-        if voxel_size < spacing / 4:  # FPFH's 5-voxel neighbourhoods would hold (almost) no points
-            raise ValueError(f"voxel_size={voxel_size:g} is far below the {name} cloud's point spacing "
-                             f"({spacing:.3g}): the feature neighbourhoods would be empty; use a voxel size of "
-                             f"at least the spacing (e.g. 0.05 for indoor scans in metres, 0.3 for LiDAR)")
     if features == "learned":  # the committed learned matcher (needs torch and Open3D, see README)
         try:
             from .learned import learned_correspondences

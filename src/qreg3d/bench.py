@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from . import api, metrics
+from .checks import NON_NEGATIVE_INT, NUM_CORRESPONDENCES, POSITIVE, POSITIVE_INT, RATIO, check_method
 
 DEFAULT_PROTOCOL = {"3dmatch": "3dmatch-info", "3dlomatch": "3dmatch-info", "kitti": "kitti",
                     "modelnet": "modelnet", "modellonet": "modelnet", "synthetic-lidar": "kitti"}
@@ -199,8 +200,6 @@ def run(cfg: BenchConfig) -> dict:
 
 def check_config(cfg: BenchConfig) -> None:
     """ValueError naming the first impossible setting (before any work: such runs would only record failures)."""
-    from .cli import NON_NEGATIVE_INT, NUM_CORRESPONDENCES, POSITIVE, POSITIVE_INT, RATIO, check_method
-
     for m in cfg.methods:
         check_method(m)  # a typo, or a method that needs per-pair options bench cannot give
     twice = sorted({m for m in cfg.methods if cfg.methods.count(m) > 1})

@@ -1,13 +1,12 @@
 """Command line: ``qreg3d demo``, ``register``, ``bench``, ``train``, ``methods`` and ``qreg3d --version``.
 
-Every numeric option is checked as it is parsed (:class:`Bounds`) and output locations before any work: an
-impossible setting exits with status 2 and one line naming the option and what it allows.
+Every numeric option is checked as it is parsed (:class:`qreg3d.checks.Bounds`) and output locations before
+any work: an impossible setting exits with status 2 and one line naming the option and what it allows.
 """
 from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import sys
 import time
@@ -16,74 +15,9 @@ from pathlib import Path
 import numpy as np
 
 from . import api
-from .estimators import describe, get_estimator, methods, required_options
-
-
-class Bounds:
-    """The allowed values of a numeric option: an argparse ``type=`` and a plain check, written once.
-
-    ``Bounds(int, 1)``: integers >= 1; ``Bounds(float, 0, open_low=True, high=1)``: numbers in (0, 1].
-    """
-
-    def __init__(self, cast, low, *, open_low: bool = False, high=None):
-        self.cast, self.low, self.open_low, self.high = cast, low, open_low, high
-
-    def describe(self) -> str:
-        kind = "an integer" if self.cast is int else "a number"
-        if self.high is not None:
-            return f"{kind} in {'(' if self.open_low else '['}{self.low:g}, {self.high:g}]"
-        return f"{kind} {'>' if self.open_low else '>='} {self.low:g}"
-
-    def contains(self, value) -> bool:
-        if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-            return False
-        if self.cast is int and not isinstance(value, (int, np.integer)):
-            return False
-        if not math.isfinite(value) or value < self.low or (self.open_low and value == self.low):
-            return False
-        return self.high is None or value <= self.high
-
-    def check(self, name: str, value):
-        """``value`` if allowed, else ValueError naming ``name`` and the range."""
-        if not self.contains(value):
-            raise ValueError(f"{name} must be {self.describe()}, got {value!r}")
-        return value
-
-    def __call__(self, text: str):  # argparse: "argument --K: must be an integer >= 3, got '0'"
-        try:
-            value = self.cast(text)
-        except ValueError:
-            value = None
-        if value is None or not self.contains(value):
-            raise argparse.ArgumentTypeError(f"must be {self.describe()}, got {text!r}")
-        return value
-
-
-POSITIVE_INT = Bounds(int, 1)  # counts: pairs, workers, steps, limit
-NON_NEGATIVE_INT = Bounds(int, 0)  # seeds (numpy's generators take no negative seed), picture counts
-POSITIVE = Bounds(float, 0, open_low=True)  # thresholds, voxel sizes
-RATIO = Bounds(float, 0, open_low=True, high=1)  # shares of true matches
-NUM_CORRESPONDENCES = Bounds(int, 3)  # every estimator needs at least 3 matches
-NEIGHBOURS = Bounds(int, 9)  # neighbours per local quadric (api.register: 8 coefficients + 1)
-
-
-def cli_methods() -> list[str]:
-    """The registered methods the command line can run (not those that need options it cannot give)."""
-    return [m for m in methods() if not required_options(m)]
-
-
-def check_method(name: str) -> str:
-    """``name`` if the command line can run it; ValueError saying why not (unknown, or Python API only)."""
-    if name not in methods():
-        raise ValueError(f"unknown method {name!r}; available: {', '.join(cli_methods())} (see qreg3d methods)")
-    need = required_options(name)
-    if need:
-        given = ", ".join(f"{o}=..." for o in need)
-        raise ValueError(f"method {name!r} needs {given} (see qreg3d.estimators.ESTIMATORS[{name!r}].Options), "
-                         f"which the command line cannot give: call qreg3d.register(..., method={name!r}, {given}) "
-                         f"from Python, or use another method: {', '.join(cli_methods())}")
-    get_estimator(name)
-    return name
+from .checks import (NEIGHBOURS, NON_NEGATIVE_INT, NUM_CORRESPONDENCES, POSITIVE, POSITIVE_INT, RATIO,
+                     check_method, cli_methods)
+from .estimators import describe, methods, required_options
 
 
 def _method(text: str) -> str:

@@ -33,6 +33,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.stats import binom
 
+from .scoring import squared_residuals
 from .surface import pca_frames
 
 __all__ = ["Trust", "assess_pose", "calibrated_confidence", "chance_inlier_probability", "log10_nfa",
@@ -47,7 +48,7 @@ MARGIN_CLIP = 5.0  # log2 support ratio: a runner-up of 0 (nothing disagrees) co
 # Logistic calibration, fitted by `python benchmarks/trust_suite.py --fit` (docs/trust.md):
 #   confidence = sigmoid(intercept + nfa * clip(-log10 NFA) + margin * log2(support / runner_up)
 #                        + normal_spread * normal_spread)
-CALIBRATION = {"intercept": -2.684, "nfa": 0.474, "margin": 0.745, "normal_spread": 3.084}
+CALIBRATION = {"intercept": -2.569, "nfa": 0.474, "margin": 0.393, "normal_spread": 3.070}
 RELIABLE_CONFIDENCE = 0.9  # reliable = confidence >= this (and the estimator raised no concern)
 
 
@@ -158,16 +159,14 @@ def runner_up_support(R: np.ndarray, t: np.ndarray, support: np.ndarray, best_R:
 def support_and_runner_up(R, t, support, best_R, best_t, p, q, threshold: float, weights=None):
     """(support of the pose (count, or weighted count with ``weights`` (K,)), :func:`runner_up_support`):
     what an estimator with scored hypotheses R (H, 3, 3), t (H, 3), support (H,) reports in its Estimate."""
-    d = p @ best_R.T + best_t - q
-    inl = np.einsum("ij,ij->i", d, d) < threshold**2
+    inl = squared_residuals(best_R, best_t, p, q) < threshold**2
     own = float(inl.sum() if weights is None else weights[inl].sum())
     return own, runner_up_support(R, t, support, best_R, best_t, p, threshold)
 
 
-def calibrated_confidence(log10_nfa_value: float, margin: float | None, normal_spread: float,
-                          calibration: dict | None = None) -> float:
-    """sigmoid of the calibration's linear score; a missing margin contributes 0."""
-    c = CALIBRATION if calibration is None else calibration
+def calibrated_confidence(log10_nfa_value: float, margin: float | None, normal_spread: float) -> float:
+    """sigmoid of the ``CALIBRATION`` linear score; a missing margin contributes 0."""
+    c = CALIBRATION
     z = (c["intercept"] + c["nfa"] * min(-log10_nfa_value, LOG10_NFA_CLIP)
          + c["margin"] * (0.0 if margin is None else margin) + c["normal_spread"] * normal_spread)
     return float(1.0 / (1.0 + np.exp(-z)))
@@ -189,8 +188,7 @@ def assess_pose(R: np.ndarray, t: np.ndarray, p: np.ndarray, q: np.ndarray, thre
         Trust.
     """
     moved = p @ R.T + t
-    d = moved - q
-    r2 = np.einsum("ij,ij->i", d, d)
+    r2 = squared_residuals(R, t, p, q)
     n = int((r2 < threshold**2).sum())
     min_cos = float(np.cos(np.radians(NORMAL_ANGLE)))
     n_moved = None if normals_p is None else normals_p @ R.T
@@ -209,10 +207,10 @@ def assess_pose(R: np.ndarray, t: np.ndarray, p: np.ndarray, q: np.ndarray, thre
     # Support on one plane leaves the pose free to slide and turn in it: the second eigenvalue of the inliers'
     # normal scatter is ~0 then (wrong FPFH poses on 3DLoMatch), 0.15-0.35 for correct room poses.
     inl_normals = normals_q[(r2 < threshold**2) & agree] if normals_q is not None else np.zeros((0, 3))
-    planarity = (float(np.linalg.eigvalsh(inl_normals.T @ inl_normals / len(inl_normals))[1])
-                 if len(inl_normals) else 0.0)
+    normal_spread = (float(np.linalg.eigvalsh(inl_normals.T @ inl_normals / len(inl_normals))[1])
+                     if len(inl_normals) else 0.0)
     margin = None
     if runner_up is not None and support is not None:
         margin = float(np.clip(np.log2(max(support, 1e-9) / max(runner_up, 1e-9)), -MARGIN_CLIP, MARGIN_CLIP))
     return Trust(num_inliers=n, num_spread=n_spread, chance_inliers=chance, log10_nfa=nfa, margin=margin,
-                 normal_spread=planarity, confidence=calibrated_confidence(nfa, margin, planarity))
+                 normal_spread=normal_spread, confidence=calibrated_confidence(nfa, margin, normal_spread))

@@ -4,7 +4,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .preprocess import voxel_downsample
+from .checks import as_points
+from .preprocess import median_spacing, voxel_downsample
 
 MIN_FEATURE_POINTS = 10  # below this a 100-neighbour FPFH is meaningless
 
@@ -79,6 +80,26 @@ def match_features(fa: np.ndarray, fb: np.ndarray, *, mutual: bool = True):
     return np.c_[rows, j].astype(np.int64), 1.0 / (1.0 + d_ab / (med + 1e-12))
 
 
+def feature_points(source, target, voxel_size: float, min_points: int, what: str):
+    """Both clouds checked (:func:`qreg3d.checks.as_points`) and voxel-downsampled at ``voxel_size`` for a feature
+    front end: (src (N', 3), tgt (M', 3)).  ValueError naming the cloud when fewer than ``min_points`` remain or
+    when the voxel is far below the point spacing (the feature neighbourhoods, a few voxels wide, would be empty)."""
+    out = []
+    for cloud, name in ((source, "source"), (target, "target")):
+        down = voxel_downsample(as_points(cloud, name), voxel_size)
+        if len(down) < min_points:
+            raise ValueError(f"{name}: {len(down)} point(s) after {voxel_size:g} voxel downsampling; {what} needs "
+                             f"at least {min_points} (empty cloud, or voxel size too large)")
+        # Centroids of a sensible grid lie ~0.6-1 voxel apart; far more means the grid merged nothing.
+        spacing = median_spacing(down)
+        if voxel_size < spacing / 4:
+            raise ValueError(f"voxel_size={voxel_size:g} is far below the {name} cloud's point spacing "
+                             f"({spacing:.3g}): the feature neighbourhoods would be empty; use a voxel size of "
+                             f"at least the spacing (e.g. 0.05 for indoor scans in metres, 0.3 for LiDAR)")
+        out.append(down)
+    return out[0], out[1]
+
+
 def fpfh_correspondences(source, target, voxel_size: float, *, mutual: bool = True):
     """Voxel-downsample both clouds, compute FPFH and match.
 
@@ -86,13 +107,6 @@ def fpfh_correspondences(source, target, voxel_size: float, *, mutual: bool = Tr
         (src_down (N', 3), tgt_down (M', 3), corr (K, 2) int64 indices into the downsampled clouds,
         scores (K,)).
     """
-    from .api import as_points  # the shared input checks (shape, dtype, NaN / inf)
-
-    src = voxel_downsample(as_points(source, "source"), voxel_size)
-    tgt = voxel_downsample(as_points(target, "target"), voxel_size)
-    for cloud, name in ((src, "source"), (tgt, "target")):
-        if len(cloud) < MIN_FEATURE_POINTS:
-            raise ValueError(f"{name}: {len(cloud)} point(s) after {voxel_size:g} voxel downsampling; FPFH needs at "
-                             f"least {MIN_FEATURE_POINTS} (empty cloud, or voxel size too large)")
+    src, tgt = feature_points(source, target, voxel_size, MIN_FEATURE_POINTS, "FPFH")
     corr, scores = match_features(fpfh(src, voxel_size), fpfh(tgt, voxel_size), mutual=mutual)
     return src, tgt, corr, scores

@@ -36,7 +36,6 @@ import torch.nn.functional as F
 from scipy.spatial import cKDTree
 from torch import nn
 
-from .preprocess import voxel_downsample
 
 CHECKPOINT_DIR = Path(__file__).parent / "checkpoints"
 DEFAULT_CHECKPOINT = CHECKPOINT_DIR / "matcher_qreg.pt"
@@ -318,12 +317,8 @@ def learned_correspondences(source, target, voxel_size: float, checkpoint=None, 
         scores (K,) in (0, 1)), like :func:`qreg3d.features.fpfh_correspondences`.
     """
     model = load_matcher(checkpoint) if model is None else model
-    from .api import as_points  # the shared input checks (shape, dtype, NaN / inf)
+    from .features import feature_points
 
-    src = voxel_downsample(as_points(source, "source"), voxel_size)
-    tgt = voxel_downsample(as_points(target, "target"), voxel_size)
-    if min(len(src), len(tgt)) < 33:  # the descriptor uses 32 neighbouring keypoints
-        raise ValueError(f"too few keypoints after {voxel_size:g} voxel downsampling ({len(src)} source, "
-                         f"{len(tgt)} target; need 33)")
+    src, tgt = feature_points(source, target, voxel_size, 33, "the learned matcher")  # 32 neighbouring keypoints
     corr, scores = match(model, src, tgt, voxel_size, mutual=mutual, max_matches=max_matches)
     return src, tgt, corr, scores

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 
 def voxel_downsample(points: np.ndarray, voxel_size: float) -> np.ndarray:
@@ -31,3 +32,17 @@ def voxel_downsample(points: np.ndarray, voxel_size: float) -> np.ndarray:
     inverse = inverse.reshape(-1)
     sums = np.stack([np.bincount(inverse, weights=points[:, i], minlength=len(counts)) for i in range(3)], axis=1)
     return sums / counts[:, None]
+
+
+def median_spacing(cloud: np.ndarray, tree: cKDTree | None = None, sample: int = 2000) -> float:
+    """Median distance from a point to its nearest *distinct* point, on an evenly strided sample.
+
+    Duplicated points (a cloud saved twice, repeated returns) are skipped: up to 15 copies of a point are
+    looked past.  0.0 when no sampled point has a distinct neighbour."""
+    idx = np.linspace(0, len(cloud) - 1, min(sample, len(cloud))).astype(np.int64)
+    d, _ = (cKDTree(cloud) if tree is None else tree).query(cloud[idx], k=min(16, len(cloud)), workers=-1)
+    d = d.reshape(len(idx), -1)
+    distinct = d > 0
+    has = distinct.any(axis=1)
+    d = d[has, np.argmax(distinct[has], axis=1)]
+    return float(np.median(d)) if len(d) else 0.0

@@ -158,14 +158,14 @@ def local_optimisation(R, t, p, q, normals, threshold: float, weights=None, *, s
                                    improved=best_cost < start[1])
 
 
-def top_distinct(R, t, support, best: int, n: int, threshold: float, centre=None) -> list[int]:
+def top_distinct(R, t, support, best: int, n: int, threshold: float, centre) -> list[int]:
     """Indices of up to ``n`` hypotheses in order of support (``best`` first, ties by index), skipping any
     within ~3 deg and one threshold of an already chosen one.  R (H, 3, 3), t (H, 3), support (H,).
 
     Positions are compared where each pose puts ``centre`` (3,) (the matched source points' mean), not as raw
     translations, which would depend on how far the clouds sit from the origin."""
     order = np.lexsort((np.arange(len(support)), -support))
-    moved = t if centre is None else R @ np.asarray(centre) + t
+    moved = R @ np.asarray(centre) + t
     chosen = [best]
     for i in order[: 50 * n]:
         if len(chosen) >= n:

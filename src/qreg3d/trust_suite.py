@@ -15,10 +15,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from .api import register
-from .metrics import rotation_error, translation_error
+from .preprocess import median_spacing
+from .metrics import correspondence_rmse, gt_correspondence_mask, rotation_error, translation_error
 
 __all__ = ["TrustCase", "build_cases", "run_case", "similarity"]
 
@@ -69,9 +69,7 @@ def is_correct(case: TrustCase, T: np.ndarray, scale: float = 1.0) -> bool:
         return False
     G = case.transformation
     if case.success[0] == "rmse":
-        x = case.eval_points
-        d = x @ T[:3, :3].T + T[:3, 3] - (x @ G[:3, :3].T + G[:3, 3])
-        return bool(np.sqrt(np.mean(np.sum(d * d, axis=1))) < case.success[1])
+        return correspondence_rmse(T, G, case.eval_points) < case.success[1]
     return bool(rotation_error(T[:3, :3], G[:3, :3]) < case.success[1]
                 and translation_error(T[:3, 3], G[:3, 3]) < case.success[2])
 
@@ -96,11 +94,6 @@ def run_case(case: TrustCase, *, method: str = "qreg", transform=None) -> dict:
             "message": res.message, "transformation": T, "time": res.timings["total"]}
 
 
-def _overlap_points(source, target, T, radius):
-    d, _ = cKDTree(target).query(source @ T[:3, :3].T + T[:3, 3], workers=-1)
-    return source[d < radius]
-
-
 def _random_matches(source, target, K, seed):
     rng = np.random.default_rng(seed)
     return source[rng.integers(len(source), size=K)], target[rng.integers(len(target), size=K)]
@@ -122,7 +115,7 @@ def _fpfh_matches(source, target, voxel):
 
 def _pair_cases(prefix, group_prefix, split, src, tgt, T, *, ratios, K, radius, fpfh_voxel, success, eval_radius,
                 seed, random_K=2000, with_fpfh=True):
-    ev = _overlap_points(src, tgt, T, eval_radius)
+    ev = src[gt_correspondence_mask(src, tgt, T, eval_radius)]
     make = lambda suffix, group, pq, gt=T: TrustCase(  # noqa: E731
         f"{prefix}/{suffix}", f"{group_prefix}-{group}", split, src, tgt, pq[0], pq[1], gt, success, ev)
     out = []
@@ -151,7 +144,7 @@ def build_cases(data_root=None, *, synthetic: int = 3, real_limit: int | None = 
                                 (load_synthetic_objects, 0.05, ("rmse", 0.2)),
                                 (load_synthetic_lidar, 0.6, ("rre_rte", 5.0, 2.0))):
         for pr in loader(limit=synthetic) if synthetic else []:
-            spacing = float(np.median(cKDTree(pr.target).query(pr.target[:2000], k=2)[0][:, 1]))
+            spacing = median_spacing(pr.target)
             cases += _pair_cases(f"{pr.dataset}/{pr.name}", "synthetic", "tune", pr.source, pr.target,
                                  pr.transformation, ratios=ratios[:3], K=min(K, 3000), radius=1.5 * spacing,
                                  fpfh_voxel=voxel, success=succ, eval_radius=1.5 * spacing, seed=len(cases),

@@ -16,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .errors import ENTRY_ERRORS, PointCloudIOError, one_line  # noqa: F401 (re-exported)
+
 __all__ = ["PointCloudIOError", "read_points", "write_points",
            "read_correspondences", "read_transform", "write_transform"]
 
@@ -44,21 +46,8 @@ _LZF_MAX_RATIO = 88  # an LZF back-reference of 3 bytes yields at most 264 bytes
 _DEFLATE_MAX_RATIO = 1100  # deflate expands at most ~1032 x
 
 
-class PointCloudIOError(ValueError):
-    """A file could not be read or written as requested."""
-
-
-# what reading a malformed entry of safely loaded content (metadata, a checkpoint) may raise
-ENTRY_ERRORS = (KeyError, IndexError, TypeError, ValueError, AttributeError, OverflowError, RecursionError)
-
-
 def _fail(path, msg: str):
     raise PointCloudIOError(f"{path}: {msg}")
-
-
-def one_line(e: BaseException, limit: int = 200) -> str:
-    """``Type: message`` of an exception, on one line and at most ``limit`` characters of message."""
-    return f"{type(e).__name__}: {' '.join(str(e).split())[:limit]}"
 
 
 def small_array(value, shape: tuple) -> np.ndarray:

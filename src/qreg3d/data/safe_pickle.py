@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .io import PointCloudIOError, one_line
+from .errors import PointCloudIOError, one_line
 
 try:  # numpy >= 2 (numpy 1.x pickles name numpy.core, numpy 2.x pickles numpy._core)
     from numpy._core import multiarray as _multiarray, numeric as _numeric

@@ -29,9 +29,6 @@ _REGISTRY = [  # (name, estimator, the one line `qreg3d methods` prints)
 ]
 ESTIMATORS = {name: estimator for name, estimator, _ in _REGISTRY}
 DESCRIPTIONS = {name: text for name, _, text in _REGISTRY}
-# Options a method cannot run without; there is no way to give them on the command line, which does not offer
-# these methods (Python API only).
-REQUIRED_OPTIONS = {"lgr": ("groups",)}
 
 
 def get_estimator(name: str):
@@ -56,9 +53,9 @@ def describe(name: str) -> str:
 
 
 def required_options(name: str) -> tuple[str, ...]:
-    """Options (``register(..., **options)``) that method ``name`` needs and has no default for."""
-    get_estimator(name)
-    return tuple(REQUIRED_OPTIONS.get(name, ()))
+    """Options (``register(..., **options)``) that method ``name`` needs and has no default for: the estimator's
+    ``required_options`` attribute.  The command line cannot give them, so it does not offer such methods."""
+    return tuple(getattr(get_estimator(name), "required_options", ()))
 
 
 __all__ = ["DESCRIPTIONS", "ESTIMATORS", "Estimate", "Problem", "describe", "get_estimator", "methods",

@@ -34,6 +34,7 @@ class LGROptions:
 class LGR:
     Options = LGROptions
     min_correspondences = 3
+    required_options = ("groups",)  # no default: Python API only (qreg3d.estimators.required_options)
     name = "lgr"
 
     def estimate(self, problem: Problem, options: LGROptions) -> Estimate:

@@ -1,0 +1,116 @@
+"""Checks of user-given settings shared by the API, the command line and ``bench``: one vocabulary of ranges
+(:class:`Bounds`), type checks that name the argument, and which methods need options only Python can give."""
+from __future__ import annotations
+
+import argparse
+import math
+
+import numpy as np
+
+from .estimators import get_estimator, methods, required_options
+
+__all__ = ["Bounds", "NEIGHBOURS", "NON_NEGATIVE_INT", "NUM_CORRESPONDENCES", "POSITIVE", "POSITIVE_INT", "RATIO",
+           "as_points", "check_method", "cli_methods", "integer", "real_number"]
+
+
+class Bounds:
+    """The allowed values of a numeric option: an argparse ``type=`` and a plain check, written once.
+
+    ``Bounds(int, 1)``: integers >= 1; ``Bounds(float, 0, open_low=True, high=1)``: numbers in (0, 1].
+    """
+
+    def __init__(self, cast, low, *, open_low: bool = False, high=None):
+        self.cast, self.low, self.open_low, self.high = cast, low, open_low, high
+
+    def describe(self) -> str:
+        kind = "an integer" if self.cast is int else "a number"
+        if self.high is not None:
+            return f"{kind} in {'(' if self.open_low else '['}{self.low:g}, {self.high:g}]"
+        return f"{kind} {'>' if self.open_low else '>='} {self.low:g}"
+
+    def contains(self, value) -> bool:
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+            return False
+        if self.cast is int and not isinstance(value, (int, np.integer)):
+            return False
+        if not math.isfinite(value) or value < self.low or (self.open_low and value == self.low):
+            return False
+        return self.high is None or value <= self.high
+
+    def check(self, name: str, value):
+        """``value`` if allowed, else ValueError naming ``name`` and the range."""
+        if not self.contains(value):
+            raise ValueError(f"{name} must be {self.describe()}, got {value!r}")
+        return value
+
+    def __call__(self, text: str):  # argparse: "argument --K: must be an integer >= 3, got '0'"
+        try:
+            value = self.cast(text)
+        except ValueError:
+            value = None
+        if value is None or not self.contains(value):
+            raise argparse.ArgumentTypeError(f"must be {self.describe()}, got {text!r}")
+        return value
+
+
+POSITIVE_INT = Bounds(int, 1)  # counts: pairs, workers, steps, limit
+NON_NEGATIVE_INT = Bounds(int, 0)  # seeds (numpy's generators take no negative seed), picture counts
+POSITIVE = Bounds(float, 0, open_low=True)  # thresholds, voxel sizes
+RATIO = Bounds(float, 0, open_low=True, high=1)  # shares of true matches
+NUM_CORRESPONDENCES = Bounds(int, 3)  # every estimator needs at least 3 matches
+NEIGHBOURS = Bounds(int, 9)  # neighbours per local quadric (api.register: 8 coefficients + 1)
+
+
+def cli_methods() -> list[str]:
+    """The registered methods the command line can run (not those that need options it cannot give)."""
+    return [m for m in methods() if not required_options(m)]
+
+
+def check_method(name: str) -> str:
+    """``name`` if the command line can run it; ValueError saying why not (unknown, or Python API only)."""
+    if name not in methods():
+        raise ValueError(f"unknown method {name!r}; available: {', '.join(cli_methods())} (see qreg3d methods)")
+    need = required_options(name)
+    if need:
+        given = ", ".join(f"{o}=..." for o in need)
+        raise ValueError(f"method {name!r} needs {given} (see qreg3d.estimators.ESTIMATORS[{name!r}].Options), "
+                         f"which the command line cannot give: call qreg3d.register(..., method={name!r}, {given}) "
+                         f"from Python, or use another method: {', '.join(cli_methods())}")
+    get_estimator(name)
+    return name
+
+
+def real_number(x, name: str) -> float:
+    """float(x) for a real number (not a string or bool), else TypeError naming ``name``."""
+    if isinstance(x, (bool, np.bool_)) or not isinstance(x, (int, float, np.integer, np.floating)):
+        raise TypeError(f"{name} must be a number, got {type(x).__name__} {x!r}")
+    return float(x)
+
+
+def integer(x, name: str) -> int:
+    """int(x) for an integer (not a bool or float), else TypeError naming ``name``."""
+    if isinstance(x, (bool, np.bool_)) or not isinstance(x, (int, np.integer)):
+        raise TypeError(f"{name} must be an integer, got {type(x).__name__} {x!r}")
+    return int(x)
+
+
+def as_points(x, name: str) -> np.ndarray:
+    """(N, 3) float64 array from a numpy array, torch tensor or open3d PointCloud (imported lazily)."""
+    module = type(x).__module__
+    if module.startswith("open3d"):
+        x = np.asarray(x.points)
+    elif module.startswith("torch"):
+        x = x.detach().cpu().numpy()
+    try:
+        a = np.asarray(x)
+    except Exception as e:  # ragged lists and the like
+        raise TypeError(f"{name}: cannot convert {type(x).__name__} to an array ({e})") from None
+    if a.dtype.kind not in "fiu":
+        raise TypeError(f"{name}: expected a real-valued (N, 3) array, got dtype {a.dtype}")
+    if a.ndim != 2 or a.shape[1] != 3:
+        raise ValueError(f"{name}: expected shape (N, 3), got {a.shape}")
+    a = a.astype(np.float64)
+    bad = ~np.isfinite(a).all(axis=1)
+    if bad.any():
+        raise ValueError(f"{name}: {bad.sum()} point(s) contain NaN or inf (first at row {np.argmax(bad)})")
+    return a
