@@ -103,7 +103,8 @@ def register(source, target, correspondences, *, method: str = "qreg", scores=No
         raise ValueError(f"method {method!r} needs at least {estimator.min_correspondences} correspondences, "
                          f"got {len(p)}")
     scores = check_scores(scores, len(p))
-    trees = cKDTree(source), cKDTree(target)
+    # sliding-midpoint trees: half the build time of the default balanced ones, the same exact queries (docs/speed.md)
+    trees = [cKDTree(x, balanced_tree=False, compact_nodes=False) for x in (source, target)]
     threshold = _inlier_threshold(inlier_threshold, source, target, trees)
     # 2. One Problem (keywords only) holds the checked input and the kd-trees built once.
     problem = Problem(source=source, target=target, p=p, q=q, scores=scores, threshold=threshold,

@@ -97,10 +97,9 @@ def match_normals(problem, side: str) -> np.ndarray:
     """(K, 3) unit PCA normals (sign arbitrary) at the matched points of ``side`` ("source": p, "target": q) of
     an :class:`~qreg3d.estimators.Problem`, from the k-neighbourhoods it already gathered: one fit per distinct
     point (:meth:`Problem.unique`), so a point matched several times costs one fit."""
-    cloud, centres = (problem.source, problem.p) if side == "source" else (problem.target, problem.q)
+    centres = problem.p if side == "source" else problem.q
     first, inverse = problem.unique(side)
-    patches = cloud[problem.neighbours(side, unique=True)]
-    return np.asarray(pca_frames(patches, centres[first]).normals)[inverse]
+    return np.asarray(pca_frames(problem.patches(side), centres[first]).normals)[inverse]
 
 
 def chance_inlier_probability(p_moved: np.ndarray, q: np.ndarray, radii, n_moved=None, n_q=None,

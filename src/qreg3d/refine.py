@@ -14,7 +14,7 @@ import numpy as np
 from array_api_compat import array_namespace, device
 from scipy.spatial.transform import Rotation
 
-from .scoring import rotate_each, squared_residuals, truncated_cost
+from .scoring import PoseResiduals, rotate_each, squared_residuals, truncated_cost
 
 
 def kabsch(p, q, weights=None):
@@ -65,20 +65,27 @@ def point_to_plane_step(R, t, p, q, normals, weights, plane_weight: float = 4.0,
     for _ in range(iterations):
         # Rotate about the weighted centroid c of the moved points, not the frame origin: the same step then
         # results wherever the clouds sit (about the origin, clouds 1 km away gave a different pose).
+        # Weighted sums over the K matches are written as (S, 1, K) x (S, K, m) products: numpy's sum over the
+        # middle axis of an (S, K, 3) array was ~10x slower (docs/speed.md).
         sw = w.sum(axis=1)
         moved = rotate_each(R, p)  # (S, K, 3)
         c = np.matmul(w[:, None, :], moved)[:, 0] / np.maximum(sw, 1e-300)[:, None]
         x = moved - c[:, None, :]
-        e = x + c[:, None, :] + t[:, None, :] - q
+        e = x + (c + t)[:, None, :] - q
         # d e / d(omega, delta) = [-[x]_x, I];  n . e  ->  [(x cross n)^T, n^T]
-        Jn = np.concatenate([_cross(x, normals), np.broadcast_to(normals, x.shape)], axis=2)  # (S, K, 6)
+        xn = _cross(x, normals)  # (S, K, 3)
         wn = plane_weight * w
-        A = np.matmul(np.swapaxes(Jn * wn[..., None], 1, 2), Jn)
-        b = np.matmul((wn * np.einsum("kj,skj->sk", normals, e))[:, None, :], Jn)[:, 0]
+        xnw = xn * wn[..., None]
+        A = np.empty((len(R), 6, 6))
+        A[:, :3, :3] = np.matmul(np.swapaxes(xnw, 1, 2), xn)
+        A[:, :3, 3:] = np.matmul(np.swapaxes(xnw, 1, 2), normals)
+        A[:, 3:, :3] = np.swapaxes(A[:, :3, 3:], 1, 2)
+        A[:, 3:, 3:] = (wn @ _outer_rows(normals, normals)).reshape(-1, 3, 3)
+        bn = wn * np.einsum("kj,skj->sk", normals, e)  # (S, K)
+        b = np.concatenate([np.matmul(bn[:, None, :], xn)[:, 0], bn @ normals], axis=1)
         # point-to-point: J^T J = sum w [[ |x|^2 I - x x^T, [x]_x ], [-[x]_x, I]] (blockwise)
-        xw = x * w[..., None]
-        xx = np.matmul(np.swapaxes(xw, 1, 2), x)
-        sx = xw.sum(axis=1)
+        xx = np.matmul(np.swapaxes(x * w[..., None], 1, 2), x)
+        sx = np.matmul(w[:, None, :], x)[:, 0]
         Sx = np.zeros((len(R), 3, 3))
         Sx[:, 0, 1], Sx[:, 0, 2], Sx[:, 1, 2] = -sx[:, 2], sx[:, 1], -sx[:, 0]
         Sx -= np.swapaxes(Sx, 1, 2)
@@ -86,8 +93,8 @@ def point_to_plane_step(R, t, p, q, normals, weights, plane_weight: float = 4.0,
         A[:, :3, 3:] += Sx
         A[:, 3:, :3] += np.swapaxes(Sx, 1, 2)
         A[:, 3:, 3:] += sw[:, None, None] * eye3
-        b[:, :3] += (_cross(x, e) * w[..., None]).sum(axis=1)
-        b[:, 3:] += (e * w[..., None]).sum(axis=1)
+        b[:, :3] += np.matmul(w[:, None, :], _cross(x, e))[:, 0]
+        b[:, 3:] += np.matmul(w[:, None, :], e)[:, 0]
         A[~ok] = eye6
         A += 1e-9 * np.trace(A, axis1=1, axis2=2)[:, None, None] * eye6
         delta = -np.linalg.solve(A, b[..., None])[..., 0]
@@ -156,7 +163,8 @@ def _refit_shrinking(R, t, p, q, normals, w, threshold, multiplier, steps, inclu
     when fewer than 3 inliers remain.  Returns, per chain, the pose of lowest MSAC cost among its refits (and
     its start with ``include_start``; ties keep the earlier one)."""
     taus = np.geomspace(multiplier * threshold, threshold, steps)
-    r2 = squared_residuals(R, t, p, q)
+    residuals = PoseResiduals(p, q)  # one (S, 15) x (15, K) product per level
+    r2 = residuals(R, t)
     cost = truncated_cost(r2, threshold, w)
     best = _Refits(R.copy(), t.copy(), (r2 < threshold**2) @ w, cost if include_start else np.full(len(R), np.inf),
                    r2)
@@ -178,7 +186,7 @@ def _refit_shrinking(R, t, p, q, normals, w, threshold, multiplier, steps, inclu
         wc = wi[:, cols]
         R, t = kabsch(p[cols], q[cols], np.where(alive[:, None], wc, 1.0))
         R, t = point_to_plane_step(R, t, p[cols], q[cols], normals[cols], wc)
-        r2 = squared_residuals(R, t, p, q)
+        r2 = residuals(R, t)
         cost = truncated_cost(r2, threshold, w)
         # MSAC support: sum of min(r^2, tau^2), so chance inliers near tau weigh little
         better = alive & (cost < best.cost)

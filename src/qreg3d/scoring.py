@@ -46,6 +46,31 @@ def squared_residuals(R, t, p, q):
     return np.einsum("skj,skj->sk", d, d)
 
 
+class PoseResiduals:
+    """Squared residuals ``|R_s p_i + t_s - q_i|^2`` of S poses on fixed matches, float64, as one (S, 15) x (15, K)
+    matrix product (the 17-term expansion of the module docstring, after centring p and q on their means): built
+    once per set of matches and called for every batch of poses of the local optimisation, ~9x faster than the
+    direct (S, K, 3) arithmetic at S = 20, K = 5000 (docs/speed.md).  The expansion's rounding is ~1e-16 of
+    ``|p_i - mean p|^2 + |q_i - mean q|^2``, far below any inlier threshold; results are clamped at 0.
+
+    Args: p, q (K, 3).  ``__call__(R (S, 3, 3), t (S, 3))`` -> (S, K).
+    """
+
+    def __init__(self, p, q):
+        self.mp, self.mq = p.mean(axis=0), q.mean(axis=0)
+        pc, qc = p - self.mp, q - self.mq
+        self.c = np.ascontiguousarray(np.concatenate(
+            [-2 * (qc[:, :, None] * pc[:, None, :]).reshape(-1, 9), 2 * pc, -2 * qc,
+             (np.einsum("ki,ki->k", pc, pc) + np.einsum("ki,ki->k", qc, qc))[:, None]], axis=1).T)
+
+    def __call__(self, R, t):
+        tc = R @ self.mp + t - self.mq  # translation between the centred clouds
+        r2 = np.concatenate([R.reshape(-1, 9), np.einsum("hji,hj->hi", R, tc), tc], axis=1) @ self.c[:15]
+        r2 += self.c[15]
+        r2 += np.einsum("hi,hi->h", tc, tc)[:, None]
+        return np.maximum(r2, 0.0, out=r2)
+
+
 def rotate_each(R, p):
     """``p @ R_s^T`` for each of S rotations R (S, 3, 3): (S, K, 3) from p (K, 3), as ONE (K, 3) x (3, 3S) product
     (a broadcast ``np.matmul(p, R^T)`` takes numpy's slow non-BLAS loop: 1 s at S = 20, K = 100 000)."""
@@ -174,4 +199,5 @@ def score_hypotheses(R, t, p, q, threshold: float, weights=None, *, sequential: 
     order = np.lexsort((top, cost, -exact_support))  # last key is primary
     return Scores(support=support, best=int(top[order[0]]), best_cost=float(cost[order[0]]), exact=exact)
 
-__all__ = ["CHUNK_BYTES", "Scores", "rotate_each", "score_hypotheses", "squared_residuals", "truncated_cost"]
+__all__ = ["CHUNK_BYTES", "PoseResiduals", "Scores", "rotate_each", "score_hypotheses", "squared_residuals",
+           "truncated_cost"]

@@ -94,14 +94,14 @@ def unique_rows(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return order[new].astype(np.int64), inverse
 
 
-# Constant maps from the 12 patch moments m = (x x, x y, x z, y x, y y, y z, z x, z y, z z, x, y, z) to the rows
-# k_i of eq. 6 without the J column (J = 0 through the centre): unknowns w = (A', B', D, E, F, G, H, I), rows
-# (xx + yy - 2 zz, xx + zz - 2 yy, 2 xy, 2 xz, 2 yz, 2 x, 2 y, 2 z); and the right-hand side d = |y|^2.
-_ROWS = np.zeros((8, 12))
-_ROWS[0, [0, 4, 8]], _ROWS[1, [0, 4, 8]] = (1, 1, -2), (1, -2, 1)
-_ROWS[[2, 3, 4, 5, 6, 7], [1, 2, 5, 9, 10, 11]] = 2
-_RHS = np.zeros(12)
-_RHS[[0, 4, 8]] = 1
+# Constant maps from the 9 patch moments m = (x x, y y, z z, x y, x z, y z, x, y, z) of a point to the row k_i
+# of eq. 6 without the J column (J = 0 through the centre): unknowns w = (A', B', D, E, F, G, H, I), rows
+# (xx + yy - 2 zz, xx + zz - 2 yy, 2 xy, 2 xz, 2 yz, 2 x, 2 y, 2 z); and to the right-hand side d = |y|^2.
+_ROWS = np.zeros((8, 9))
+_ROWS[0, :3], _ROWS[1, :3] = (1, 1, -2), (1, -2, 1)
+_ROWS[[2, 3, 4, 5, 6, 7], [3, 4, 5, 6, 7, 8]] = 2
+_RHS = np.zeros(9)
+_RHS[:3] = 1
 
 
 FIT_BLOCK = 1024  # patches per block: the (block, 12, k) moments stay in cache (2/3 of the time of 4096, docs/speed.md)
@@ -114,11 +114,13 @@ def _stop_gradient(x):
     return x.detach() if hasattr(x, "detach") else x
 
 
-def patch_basis(y):
+def patch_basis(y, second=None):
     """(K, 3, 3) orthonormal bases: eigenvectors (columns, ascending eigenvalues, sign LAPACK's) of the second
-    moments of the centred patches y (K, k, 3) about their centre; column 0 is the normal of a surface patch."""
+    moments of the centred patches y (K, k, 3) about their centre (``second``: (K, 3, 3) ``y^T y`` if already
+    computed); column 0 is the normal of a surface patch."""
     xp = array_namespace(y)
-    return _stop_gradient(xp.linalg.eigh(xp.matmul(xp.matrix_transpose(y), y))[1])
+    second = xp.matmul(xp.matrix_transpose(y), y) if second is None else second
+    return _stop_gradient(xp.linalg.eigh(second)[1])
 
 
 @dataclass
@@ -171,19 +173,23 @@ def fit_local_quadrics(patches, centres, ridge: float = 1e-14) -> Quadrics:
 
 def _fit_block(xp, patches, centres, ridge):
     y = patches - centres[:, None, :]  # (K, k, 3)
-    basis = patch_basis(y)
+    second = xp.matmul(xp.matrix_transpose(y), y)  # (K, 3, 3) second moments about the centre
+    basis = patch_basis(y, second)
     yt = xp.matmul(xp.matrix_transpose(basis), xp.matrix_transpose(y))  # (K, 3, k): coordinate rows in the basis
     n, k = yt.shape[0], yt.shape[2]
-    scale = xp.sqrt(xp.sum(xp.sum(yt * yt, axis=1), axis=-1) / k)  # RMS radius, (K,)
+    # RMS radius (K,) from the trace of the second moments (a rotation does not change it); reductions are
+    # written as matrix products throughout: numpy's sum over a middle axis was ~10x slower (docs/speed.md)
+    scale = xp.sqrt((second[:, 0, 0] + second[:, 1, 1] + second[:, 2, 2]) / k)
     scale = xp.where(scale > 0, scale, xp.ones_like(scale))
     yt = yt / scale[:, None, None]
-    # The 12 moments of each point (all products y_i y_j, then y) and their (K, 12, 12) Gram matrix: every entry
+    # The 9 moments of each point (the 6 distinct y_i y_j, then y) and their (K, 9, 9) Gram matrix: every entry
     # of the normal equations (eq. 7) is a fixed combination of these sums, so the (K, 8, k) design is never built.
-    m = xp.concat([xp.reshape(yt[:, :, None, :] * yt[:, None, :, :], (n, 9, k)), yt], axis=1)
+    a, b, c = yt[:, 0, :], yt[:, 1, :], yt[:, 2, :]
+    m = xp.stack([a * a, b * b, c * c, a * b, a * c, b * c, a, b, c], axis=1)
     gram = xp.matmul(m, xp.matrix_transpose(m))
     rows = xp.asarray(_ROWS, dtype=patches.dtype, device=device(patches))
     sel = xp.asarray(_RHS, dtype=patches.dtype, device=device(patches))
-    rows_gram = xp.matmul(rows, gram)  # (K, 8, 12)
+    rows_gram = xp.matmul(rows, gram)  # (K, 8, 9)
     normal = xp.matmul(rows_gram, xp.matrix_transpose(rows))  # (K, 8, 8)
     rhs = xp.matmul(rows_gram, sel[:, None])  # (K, 8, 1)
     # Symmetric Jacobi scaling: the in-plane curvature of a small patch is a weak signal, so columns differ in
@@ -286,7 +292,8 @@ def _proper(xp, V):
 
 def _covariance_frames(patches):
     xp = array_namespace(patches)
-    y = patches - xp.mean(patches, axis=1, keepdims=True)
+    ones = xp.ones((1, patches.shape[1]), dtype=patches.dtype, device=device(patches))
+    y = patches - xp.matmul(ones, patches) / patches.shape[1]  # the mean as a product: ~10x numpy's mean(axis=1)
     cov = xp.matmul(xp.matrix_transpose(y), y) / patches.shape[1]
     lam, V = xp.linalg.eigh(cov)  # ascending: column 0 is the normal
     return xp, lam, _proper(xp, V)

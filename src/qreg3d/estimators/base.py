@@ -28,7 +28,8 @@ class Problem:
         threshold: inlier distance (units of the clouds).
         k: neighbourhood size for local surface fits.  seed: seed of any randomised step.
         source_tree, target_tree: kd-trees of the clouds, built once per registration.
-        :meth:`neighbours` gives the k-neighbourhoods of the matched points, also computed once.
+        :meth:`neighbours` gives the k-neighbourhoods of the matched points, also computed once, and
+        :meth:`patches` their points.
     """
 
     source: np.ndarray
@@ -66,6 +67,16 @@ class Problem:
                                     else (self.target, self.target_tree, self.q))
             self._neighbours[side] = neighbourhoods(cloud, centres[self.unique(side)[0]], self.k, tree)[0]
         return self._neighbours[side] if unique else self._neighbours[side][self.unique(side)[1]]
+
+    def patches(self, side: str) -> np.ndarray:
+        """(U, k, 3) float64 neighbourhood points of the distinct matched points of a side (the rows of
+        :meth:`neighbours` with ``unique=True``), gathered once and shared by the surface fits and the trust
+        assessment's normals."""
+        key = "patches " + side
+        if key not in self._neighbours:
+            cloud = self.source if side == "source" else self.target
+            self._neighbours[key] = cloud[self.neighbours(side, unique=True)]
+        return self._neighbours[key]
 
     def weights(self, use_scores: bool = True) -> np.ndarray | None:
         """The (K,) inlier weights of an estimator with a ``use_scores`` option: the match scores when asked for
