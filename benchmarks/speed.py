@@ -35,6 +35,10 @@ HERE = Path(__file__).resolve().parent
 THRESHOLD = 0.075  # 3 x the 2.5 cm voxel, as benchmarks/real_pairs.py
 RATIOS = (0.05, 0.02, 0.01, 0.005, 0.003, 0.002)
 STAGES = ("surfaces", "hypotheses", "scoring", "local_optimisation", "runner_up", "trust", "total")
+PEERS = ("open3d-ransac-50k", "kiss-matcher")  # same cases, same register() call and trust step (docs/peers.md)
+RAW = (  # label, bench dataset, data folder, feature voxel: raw scans -> pose, as benchmarks/peers.py
+    ("3DMatch raw fragments, 5 cm", "3dmatch-all", "3dmatch", 0.05),
+    ("KITTI raw scans, 0.3 m", "kitti", "kitti", 0.3))
 
 
 # ----------------------------------------------------------------------------------------------------- worker
@@ -44,12 +48,13 @@ def worker(inputs: str, options: str):
     import qreg3d
 
     opts = json.loads(options)
+    method = opts.pop("method", "qreg")  # a peer runs through the same register() call (trust included)
     data = np.load(inputs, allow_pickle=False)
     for line in sys.stdin:
         i = int(line)
         src, tgt = data[f"src{data['cloud'][i]}"], data[f"tgt{data['cloud'][i]}"]
         t0, c0 = time.perf_counter(), time.process_time()
-        res = qreg3d.register(src, tgt, (data[f"p{i}"], data[f"q{i}"]), method="qreg", inlier_threshold=THRESHOLD,
+        res = qreg3d.register(src, tgt, (data[f"p{i}"], data[f"q{i}"]), method=method, inlier_threshold=THRESHOLD,
                               seed=int(data["seed"][i]), **opts)
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         print(json.dumps({"pose": res.transformation.tolist(), "stages": res.timings, "wall": wall, "cpu": cpu,
@@ -171,7 +176,8 @@ def main():
         inputs = Path(tmp) / "inputs.npz"
         cases = build_inputs(inputs, pairs, settings)
         versions = {NEW: (None, None, None), EXH: (None, {"scoring": "exhaustive"}, None), OLD: (base, None, None),
-                    "new, 1 BLAS thread": (None, None, 1), "new, 2 BLAS threads": (None, None, 2)}
+                    "new, 1 BLAS thread": (None, None, 1), "new, 2 BLAS threads": (None, None, 2),
+                    **{peer: (None, {"method": peer}, None) for peer in PEERS}}
         workers = Workers(inputs, versions)
         timed_cases = [i for i, (c, _) in enumerate(cases) if c in ("gt 5%", "fpfh")]
         res = {i: workers.run(i) for i in range(len(cases))}  # every case once: recall, poses, threads
@@ -181,7 +187,7 @@ def main():
                 for name, r in workers.run(i).items():
                     if r["wall"] < best[i][name]["wall"]:
                         best[i][name] = r
-                    if r["pose"] != res[i][name]["pose"]:
+                    if name not in PEERS and r["pose"] != res[i][name]["pose"]:  # Open3D: not bit-reproducible
                         raise RuntimeError(f"{name}: case {i} gave two different poses")
         workers.close()
     poses = {name: np.array([res[i][name]["pose"] for i in range(len(cases))]) for name in versions}
@@ -189,30 +195,34 @@ def main():
     # 1. recall and moved poses
     labels = [lab for lab, _ in settings]
     runs = (NEW, EXH, OLD)
-    rr = {name: recall(poses[name], cases, pairs, overlap) for name in runs}
+    rr = {name: recall(poses[name], cases, pairs, overlap) for name in runs + PEERS}
     rows = []
     for lab in labels:
         sel = [i for i, (c, _) in enumerate(cases) if c == lab]
-        row = [lab, len(sel)] + [f"{100 * rr[name][sel].mean():.1f}" for name in runs]
+        row = [lab, len(sel)] + [f"{100 * rr[name][sel].mean():.1f}" for name in runs + PEERS]
         for name in (NEW, EXH):
             n, rot, tr = moved(poses[name][sel], poses[OLD][sel])
             row.append(f"{n} ({rot:.2g} deg, {100 * tr:.2g} cm)")
         rows.append(row)
     print("## Registration recall (%) and poses moved against the baseline (max change)\n")
-    print(table(["setting", "pairs"] + [f"RR {n}" for n in runs] + ["moved: sequential", "moved: exhaustive"], rows))
+    print(table(["setting", "pairs"] + [f"RR {n}" for n in runs + PEERS] + ["moved: sequential", "moved: exhaustive"],
+                rows))
     lost = [cases[i] for i in range(len(cases)) if rr[OLD][i] and not rr[NEW][i]]
     print(f"\npairs registered by the baseline but not by the new qreg: "
           f"{', '.join(f'{c} {pairs[j].name}' for c, j in lost) or 'none'}")
 
     # 2. per-stage medians
+    targets = {}  # input -> code -> median wall seconds (total, and the trust step all methods share)
     print(f"\n## Median ms per stage (wall clock; versions interleaved case by case, fastest of {args.repeat})\n")
     rows = []
     for lab in ("gt 5%", "fpfh"):
         sel = [i for i in timed_cases if cases[i][0] == lab]
         med = lambda name, key: 1000 * np.median([best[i][name][key] for i in sel])  # noqa: E731
-        for name in runs:
+        for name in runs + PEERS:
             rows.append([lab, name] + [f"{1000 * np.median([best[i][name]['stages'].get(s, np.nan) for i in sel]):.1f}"
                                        for s in STAGES[:-1]] + [f"{med(name, 'wall'):.1f}", f"{med(name, 'cpu'):.1f}"])
+            targets.setdefault(lab, {})[name] = {"wall": med(name, "wall") / 1000, "trust": np.median(
+                [best[i][name]["stages"].get("trust", 0.0) for i in sel])}
         rows.append([lab, "**baseline / new (median total)**"] + [""] * (len(STAGES) - 1)
                     + [f"{med(OLD, 'wall') / med(NEW, 'wall'):.2f}x", f"{med(OLD, 'cpu') / med(NEW, 'cpu'):.2f}x"])
     print(table(["input", "code"] + list(STAGES[:-1]) + ["total (wall)", "total (CPU)"], rows))
@@ -249,6 +259,71 @@ def main():
     if 5000 in new:
         print("\n" + ", ".join(f"K={k}: {v[0] / new[5000][0]:.1f}x (CPU {v[1] / new[5000][1]:.1f}x) the time of K=5000"
                                for k, v in new.items() if k != 5000))
+    rss = {int(r[0]): float(r[8]) for r in rows if r[1] == "new"}
+
+    # 5. raw scans -> pose
+    raw = raw_scans(args.pairs)
+
+    # 6. the issue's targets, from the numbers above
+    print("\n## Against the targets of issue 9 (this run)\n")
+    gt, fp = targets.get("gt 5%", {}), targets.get("fpfh", {})
+    o3d = PEERS[0]
+    ratio = lambda a, b: a / b if b else float("nan")  # noqa: E731
+    out = [
+        ["K = 5000, 5 %: qreg / Open3D RANSAC-50K (whole register call)", "<= 0.15",
+         f"{ratio(gt[NEW]['wall'], gt[o3d]['wall']):.2f}"],
+        ["K = 5000, 5 %: the same without the trust step both share", "",
+         f"{ratio(gt[NEW]['wall'] - gt[NEW]['trust'], gt[o3d]['wall'] - gt[o3d]['trust']):.2f}"],
+        ["FPFH: qreg / Open3D RANSAC-50K", "<= 0.1", f"{ratio(fp[NEW]['wall'], fp[o3d]['wall']):.2f}"],
+        ["FPFH: baseline / new qreg", ">= 3", f"{ratio(fp[OLD]['wall'], fp[NEW]['wall']):.2f}"],
+    ]
+    for label, (t_new, t_kiss, rr_new, rr_kiss) in raw["ratios"].items():
+        out.append([f"{label}: register_clouds / KISS-Matcher (RR {rr_new:.1f} vs {rr_kiss:.1f} %)", "<= 1",
+                    f"{ratio(t_new, t_kiss):.2f}"])
+    if raw.get("learned") is not None:
+        out.append(["learned front end, s per 3DMatch pair (median)", "<= 0.7", f"{raw['learned']:.2f}"])
+    if 5000 in new and 50000 in new:
+        out.append(["K = 50 000 / K = 5000 time", "<= 12", f"{new[50000][0] / new[5000][0]:.1f}"])
+    if 100000 in rss:
+        out.append(["K = 100 000 peak RSS, GB", "< 2", f"{rss[100000] / 1024:.2f}"])
+    print(table(["target", "wanted", "measured"], out))
+
+
+def raw_scans(limit):
+    """Section 5: ``register_clouds`` and KISS-Matcher's ``estimate`` on the same raw scans and voxel (the bench's
+    ``--correspondences raw``, methods interleaved pair by pair, as benchmarks/peers.py), and the learned front end
+    (``features="learned"``) on the 3DMatch pairs.  Prints the table; returns the ratios for section 6."""
+    import qreg3d
+    from _common import require_data
+    from qreg3d.bench import DEFAULT_PROTOCOL, BenchConfig, _loader, benchmark
+    from qreg3d.metrics import PROTOCOLS
+
+    print("\n## Raw scans -> pose (bench --correspondences raw, the clouds as stored, methods interleaved per pair)\n")
+    rows, ratios, learned = [], {}, None
+    for label, dataset, folder, voxel in RAW:
+        root = str(require_data(folder))
+        with tempfile.TemporaryDirectory() as out:
+            cfg = BenchConfig(dataset=dataset, root=root, methods=["qreg", "kiss-matcher"], correspondences="raw",
+                              voxel_size=0, feature_voxel=voxel, limit=limit, pictures=0, out=out)
+            res = benchmark(cfg, echo=False)
+        s = res.summaries
+        for m in ("qreg", "kiss-matcher"):
+            rows.append([label, m, s[m]["n_pairs"], f"{s[m]['rr']:.1f}", f"{1000 * s[m]['median_time']:.0f}"])
+        ratios[label] = (s["qreg"]["median_time"], s["kiss-matcher"]["median_time"], s["qreg"]["rr"],
+                         s["kiss-matcher"]["rr"])
+        if dataset == "3dmatch-all":
+            times, ok = [], []
+            for pr in _loader(dataset)(root, voxel_size=0, limit=limit):
+                t0 = time.perf_counter()
+                r = qreg3d.register_clouds(pr.source, pr.target, voxel_size=voxel, features="learned",
+                                           inlier_threshold=THRESHOLD)
+                times.append(time.perf_counter() - t0)
+                ok.append(bool(PROTOCOLS[DEFAULT_PROTOCOL[dataset]](r.transformation, pr)["success"]))
+            learned = float(np.median(times))
+            rows.append([label, "qreg, features=learned", len(times), f"{100 * np.mean(ok):.1f}",
+                         f"{1000 * learned:.0f}"])
+    print(table(["input", "method", "pairs", "RR %", "time ms (median)"], rows))
+    return {"ratios": ratios, "learned": learned}
 
 
 if __name__ == "__main__":
