@@ -159,3 +159,22 @@ def test_match_clouds_is_the_front_end_of_register_clouds():
             qreg3d.features.match_clouds(src, tgt, 0.05, orient_voxels=bad)
         with pytest.raises(ValueError, match="orient_radius must be a positive number or None"):
             qreg3d.features.fpfh_correspondences(src, tgt, 0.05, orient_radius=bad)
+
+
+def test_match_features_ratio_test_keeps_only_distinct_nearest_neighbours():
+    """Lowe's ratio test (``ratio=``): a's nearest neighbour in b is kept only if it is closer than ratio x the
+    second nearest; with ``mutual`` both filters apply; no ratio (the default) is today's matching."""
+    fa = np.array([[0.0, 0.0], [1.0, 0.0], [8.0, 8.0], [0.3, 0.0]])
+    fb = np.array([[0.1, 0.0], [1.0, 0.45], [1.0, -0.48], [9.0, 9.0]])
+    match = qreg3d.features.match_features
+    np.testing.assert_array_equal(match(fa, fb, mutual=False)[0], [[0, 0], [1, 1], [2, 3], [3, 0]])
+    ratio, scores = match(fa, fb, mutual=False, ratio=0.9)
+    np.testing.assert_array_equal(ratio, [[0, 0], [2, 3], [3, 0]])  # 1: 0.45 is not below 0.9 x 0.48
+    assert scores.shape == (3,) and (scores > 0).all()
+    np.testing.assert_array_equal(match(fa, fb)[0], [[0, 0], [1, 1], [2, 3]])  # default: mutual, no ratio
+    np.testing.assert_array_equal(match(fa, fb, ratio=0.9)[0], [[0, 0], [2, 3]])  # both filters
+    for bad in (0, 1.5, -0.1, "0.9", True):
+        with pytest.raises(ValueError, match=r"ratio must be a number in \(0, 1\] or None"):
+            qreg3d.features.match_features(fa, fb, ratio=bad)
+    with pytest.raises(ValueError, match="ratio= is for features='fpfh'"):
+        qreg3d.features.match_clouds(fa, fb, 0.05, features="learned", ratio=0.9)

@@ -169,7 +169,7 @@ def test_every_registered_estimator_conforms():
         kwargs = {"groups": np.arange(len(corr)) // 5} if name == "lgr" else {}
         if name == "file":  # reports the pose stored with the pair: here the true one
             kwargs = {"transformation": np.r_[np.c_[R, t], [[0, 0, 0, 1]]]}
-        if name.startswith("open3d-ransac"):
+        if name.startswith("open3d"):  # open3d-ransac*, open3d-feature-ransac
             pytest.importorskip("open3d")
         if name == "kiss-matcher":
             pytest.importorskip("kiss_matcher")
@@ -183,7 +183,7 @@ def test_every_registered_estimator_conforms():
         assert res.transformation.shape == (4, 4) and res.inliers.dtype == np.int64
         assert set(res.timings) >= {"total"} and res.num_hypotheses >= 1
         assert rotation_error(res.rotation, R) < 2.0, name
-        if name.startswith("open3d-ransac"):  # Open3D's RANSAC runs its iterations in parallel (OpenMP): under
+        if name.startswith("open3d"):  # Open3D's RANSAC runs its iterations in parallel (OpenMP): under
             # load the winning sample can differ between calls, so only the peer's accuracy is checked twice
             assert rotation_error(again.rotation, R) < 2.0, name
         else:  # our own estimators are bit-for-bit reproducible

@@ -93,20 +93,32 @@ def nearest_neighbours(queries: np.ndarray, data: np.ndarray):
     return out, idx
 
 
-def match_features(fa: np.ndarray, fb: np.ndarray, *, mutual: bool = True):
+def _check_ratio(ratio):
+    if ratio is not None and not (isinstance(ratio, (int, float)) and not isinstance(ratio, bool)
+                                  and 0 < ratio <= 1):
+        raise ValueError(f"ratio must be a number in (0, 1] or None, got {ratio!r}")
+
+
+def match_features(fa: np.ndarray, fb: np.ndarray, *, mutual: bool = True, ratio: float | None = None):
     """Nearest neighbours in feature space (:func:`nearest_neighbours`: exact, as ``cKDTree``).
 
-    Args: fa (N, D), fb (M, D) descriptors.
+    Args: fa (N, D), fb (M, D) descriptors.  mutual: only pairs that are each other's nearest neighbour.
+        ratio: also Lowe's ratio test, keep a's nearest neighbour in b only where its distance is below
+        ``ratio`` x the second nearest's (exact 2-NN by ``cKDTree``); None (default): no ratio test.
     Returns: (corr (K, 2) int64 rows (index in a, index in b), scores (K,) in (0, 1], higher = closer:
-        ``1 / (1 + d / median d)`` of the feature distance d).  With ``mutual``, only pairs that are
-        each other's nearest neighbour.
+        ``1 / (1 + d / median d)`` of the feature distance d of the kept pairs).
     """
+    _check_ratio(ratio)
     d_ab, j = nearest_neighbours(fa, fb)
     rows = np.arange(len(fa))
+    keep = np.ones(len(fa), dtype=bool)
     if mutual:
         _, i_back = nearest_neighbours(fb, fa)
-        keep = i_back[j] == rows
-        rows, j, d_ab = rows[keep], j[keep], d_ab[keep]
+        keep &= i_back[j] == rows
+    if ratio is not None and len(fb) >= 2:
+        d2 = cKDTree(np.asarray(fb, dtype=np.float64)).query(np.asarray(fa, dtype=np.float64), k=2, workers=-1)[0]
+        keep &= d2[:, 0] < ratio * d2[:, 1]
+    rows, j, d_ab = rows[keep], j[keep], d_ab[keep]
     med = np.median(d_ab) if len(d_ab) else 1.0
     return np.c_[rows, j].astype(np.int64), 1.0 / (1.0 + d_ab / (med + 1e-12))
 
@@ -120,13 +132,15 @@ def keypoint_subset(n: int, max_keypoints: int | None) -> np.ndarray | None:
 
 
 def fpfh_correspondences(source, target, voxel_size: float, *, mutual: bool = True,
-                         max_keypoints: int | None = MAX_KEYPOINTS, orient_radius: float | None = None):
+                         max_keypoints: int | None = MAX_KEYPOINTS, orient_radius: float | None = None,
+                         ratio: float | None = None):
     """Voxel-downsample both clouds, compute FPFH and match.
 
     ``max_keypoints``: a cloud with more voxel centroids is described and matched at an evenly strided subset of
     that many (:func:`keypoint_subset`; the histograms still see every centroid as a neighbour).
     ``orient_radius``: orient the normals by curvature within this radius first (rotation-invariant FPFH,
     :func:`~qreg3d.descriptors.fpfh`); None: Open3D's signs (PointDSC / SC2-PCR settings).
+    ``mutual``, ``ratio``: the matching rule (:func:`match_features`).
     Returns:
         (src_down (N', 3), tgt_down (M', 3), corr (K, 2) int64 indices into the downsampled clouds,
         scores (K,)).
@@ -134,7 +148,7 @@ def fpfh_correspondences(source, target, voxel_size: float, *, mutual: bool = Tr
     src, tgt = feature_points(source, target, voxel_size, MIN_FEATURE_POINTS, "FPFH")
     keep = [keypoint_subset(len(c), max_keypoints) for c in (src, tgt)]
     fs, ft = (fpfh(c, voxel_size, orient_radius=orient_radius, indices=k) for c, k in zip((src, tgt), keep))
-    corr, scores = match_features(fs, ft, mutual=mutual)
+    corr, scores = match_features(fs, ft, mutual=mutual, ratio=ratio)
     for col, k in enumerate(keep):  # back to indices into the downsampled clouds
         if k is not None:
             corr[:, col] = k[corr[:, col]]
@@ -170,7 +184,7 @@ class Matches:
 
 def match_clouds(source, target, voxel_size: float, *, features: str = "fpfh", mutual: bool | None = None,
                  checkpoint=None, max_keypoints: int | None = MAX_KEYPOINTS,
-                 orient_voxels: float | None = ORIENT_VOXELS) -> Matches:
+                 orient_voxels: float | None = ORIENT_VOXELS, ratio: float | None = None) -> Matches:
     """The raw-scan front end: downsample, describe, match; and the denser clouds for the local surfaces.
 
     Descriptors of the clouds downsampled at ``voxel_size`` (FPFH with Open3D, or ``features="learned"``: the
@@ -187,6 +201,8 @@ def match_clouds(source, target, voxel_size: float, *, features: str = "fpfh", m
         max_keypoints: FPFH: keypoints per cloud at most (:func:`fpfh_correspondences`).
         orient_voxels: FPFH: orient the normals by curvature within this many voxels (``ORIENT_VOXELS`` = 3,
             chosen by measurement, see the constant); None: Open3D's signs.
+        ratio: FPFH: also Lowe's ratio test at this ratio (:func:`match_features`); None (default, chosen by
+            measurement: benchmarks/fpfh_front_end.py, docs/quality.md): none.
     Returns:
         :class:`Matches`; ValueError when fewer than 3 matches are found.
     """
@@ -194,6 +210,9 @@ def match_clouds(source, target, voxel_size: float, *, features: str = "fpfh", m
         raise ValueError(f"unknown features {features!r}; available: {', '.join(map(repr, FEATURES))}")
     if checkpoint is not None and features != "learned":
         raise ValueError("checkpoint= is for features='learned'")
+    if ratio is not None and features != "fpfh":
+        raise ValueError("ratio= is for features='fpfh'")
+    _check_ratio(ratio)
     if not (isinstance(voxel_size, (int, float)) and np.isfinite(voxel_size) and voxel_size > 0):
         raise ValueError(f"voxel_size must be a positive number, got {voxel_size!r}")
     if orient_voxels is not None and not (isinstance(orient_voxels, (int, float)) and np.isfinite(orient_voxels)
@@ -212,7 +231,7 @@ def match_clouds(source, target, voxel_size: float, *, features: str = "fpfh", m
     else:
         src, tgt, corr, scores = fpfh_correspondences(source, target, voxel_size,
                                                       mutual=True if mutual is None else mutual,
-                                                      max_keypoints=max_keypoints,
+                                                      max_keypoints=max_keypoints, ratio=ratio,
                                                       orient_radius=None if orient_voxels is None
                                                       else orient_voxels * voxel_size)
     if len(corr) < 3:

@@ -10,6 +10,7 @@ from .classic import ICP, WeightedKabsch
 from .file_pose import FilePose
 from .kiss_matcher import KISSMatcherEstimator
 from .lgr import LGR
+from .open3d_feature_ransac import Open3DFeatureRANSAC
 from .open3d_ransac import Open3DRANSAC
 from .qreg import QReg
 from .ransac import RANSAC, RL
@@ -31,6 +32,8 @@ _REGISTRY = [  # (name, estimator, the one line `qreg3d methods` prints)
      "Open3D's correspondence RANSAC, its tutorial's recipe (checkers), 1k iterations (open3d extra)"),
     ("open3d-ransac-50k", Open3DRANSAC("open3d-ransac-50k", default_iterations=50_000),
      "Open3D's correspondence RANSAC, its tutorial's recipe (checkers), 50k iterations (open3d extra)"),
+    ("open3d-feature-ransac", Open3DFeatureRANSAC(),
+     "Open3D's FPFH feature-matching RANSAC, its tutorial's recipe, on raw scans (open3d extra)"),
     ("kiss-matcher", KISSMatcherEstimator("kiss-matcher"),
      "KISS-Matcher's prune_and_solve: ROBIN max-core pruning + GNC-TLS (kiss extra)"),
     ("wk", WeightedKabsch("wk"), "the paper's estimator (i): weighted Kabsch on all matches"),

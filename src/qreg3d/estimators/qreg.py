@@ -2,14 +2,17 @@
 with (``qreg``, the paper's QL) or without (``q``) the local optimisation of section 3.3."""
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from ..confidence import support_and_runner_up
-from ..hypotheses import PROPER_SIGNS, consistent_spectra, distinct_spectrum, hypotheses_from_frames
+from ..hypotheses import (PAIR_SIGNS, PROPER_SIGNS, consistent_spectra, distinct_spectrum, hypotheses_from_frames,
+                          hypotheses_from_oriented_pairs, oriented_pair_consistency)
 from ..refine import LocalOptimisationOptions, multi_start_local_optimisation
-from ..scoring import score_hypotheses
+from ..scoring import Scores, score_hypotheses
 from ..surface import curvature_frames, fit_local_quadrics, local_frames, orient_axes_by_moments, pca_frames
 from .base import Estimate, Problem, timed
 
@@ -37,6 +40,17 @@ class QRegOptions(LocalOptimisationOptions):
         scoring: "sequential" (default: hopeless hypotheses stop after a prefix of the correspondences, the rest
             are counted on all K; cost ~linear in K) or "exhaustive" (the paper: every hypothesis on all K).
             :func:`qreg3d.scoring.score_hypotheses`; compared in benchmarks/speed.py (docs/speed.md).
+        two_point: extra two-correspondence hypotheses from oriented points (section 3.2's second case;
+            :func:`two_point_hypotheses`, measured in benchmarks/two_point.py): "off" (default), "neighbours"
+            (each match whose patch fails ``distinct_tol`` paired with its ``two_point_neighbours`` nearest
+            matched source points beyond ``TWO_POINT_MIN_LENGTH`` thresholds), "anchors" (the correspondences of
+            the ``two_point_anchors`` best one-point hypotheses, each paired with every match), or "both".
+            They are scored like the one-point ones and join the LO starts.
+        two_point_anchors, two_point_neighbours: sizes of those pair sets (cost ~ anchors x K, neighbours x K).
+        two_point_below: the two-point hypotheses are only formed when the local optimisation's pose (``q``: the
+            best one-point hypothesis) has less support than this (inliers; weights divided by their maximum);
+            then the LO runs again from both kinds of hypotheses and the lower MSAC cost wins.  Above it the
+            one-point search has found the pose and the pairs only cost time (docs/quality.md); ``inf``: always.
         lo_*: the local optimisation (:class:`qreg3d.refine.LocalOptimisationOptions`); ignored by ``q``.
     """
 
@@ -45,6 +59,17 @@ class QRegOptions(LocalOptimisationOptions):
     signs: str = "enumerate"
     use_scores: bool = True
     scoring: str = "sequential"
+    two_point: str = "off"
+    two_point_anchors: int = 256
+    two_point_neighbours: int = 12
+    two_point_below: float = 50.0
+
+
+TWO_POINT_MODES = ("off", "neighbours", "anchors", "both")
+TWO_POINT_MIN_LENGTH = 4.0  # pair length in thresholds: d = p_j - p_i to a few degrees with ~1 cm noise
+TWO_POINT_ANGLE_TOL = 20.0  # degrees; most true near-planar matches' normals agree within it (docs/quality.md)
+TWO_POINT_QUERY = 256  # nearest matched points searched for the neighbours beyond the minimum length
+TWO_POINT_CHUNK = 16  # anchors per batch of (chunk, K, 3) pair vectors
 
 
 @dataclass
@@ -68,19 +93,22 @@ def correspondence_frames(problem: Problem, signs: str = "enumerate", kind: str 
     """Local frames around both points of every correspondence (section 3.1: ``kind="quadric"``).
 
     One fit per distinct point (:meth:`Problem.unique`), in chunks of ``FIT_CHUNK``: every fit depends on its own
-    patch only, so this gives the same frames as one batched fit of all K."""
-    sides = []
-    for cloud, centres, side in ((problem.source, problem.p, "source"), (problem.target, problem.q, "target")):
+    patch only, so this gives the same frames as one batched fit of all K.  The two sides run in two threads
+    (numpy and the kd-tree release the GIL; each side's numbers are computed exactly as alone)."""
+
+    def side_frames(side):
         first, inverse = problem.unique(side)
-        idx, centres = problem.neighbours(side, unique=True), centres[first]
+        every, centres = problem.patches(side), (problem.p if side == "source" else problem.q)[first]
         parts = []
-        for s in range(0, len(idx), FIT_CHUNK):
-            patches, c = cloud[idx[s:s + FIT_CHUNK]], centres[s:s + FIT_CHUNK]
+        for s in range(0, len(every), FIT_CHUNK):
+            patches, c = every[s:s + FIT_CHUNK], centres[s:s + FIT_CHUNK]
             frames = FRAME_KINDS[kind](patches, c)
             axes = orient_axes_by_moments(frames.axes, patches, c) if signs == "moments" else frames.axes
             parts.append((axes, frames.eigenvalues, frames.gap, frames.normals))
-        sides.append([np.concatenate(a)[inverse] for a in zip(*parts)])
-    (ap, lp, gp, n_p), (aq, lq, gq, nq) = sides
+        return [np.concatenate(a)[inverse] for a in zip(*parts)]
+
+    with ThreadPoolExecutor(2) as pool:
+        (ap, lp, gp, n_p), (aq, lq, gq, nq) = pool.map(side_frames, ("source", "target"))
     return PatchFrames(ap, aq, lp, lq, gp, gq, n_p, nq)
 
 
@@ -99,6 +127,8 @@ class QReg:
             raise ValueError(f"signs must be 'enumerate' or 'moments', got {options.signs!r}")
         if options.scoring not in ("sequential", "exhaustive"):
             raise ValueError(f"scoring must be 'sequential' or 'exhaustive', got {options.scoring!r}")
+        if options.two_point not in TWO_POINT_MODES:
+            raise ValueError(f"two_point must be one of {', '.join(TWO_POINT_MODES)}, got {options.two_point!r}")
         timings = {}
         with timed(timings, "surfaces"):  # section 3.1: a local frame at both ends of every match
             fr = correspondence_frames(problem, options.signs, self.frames)
@@ -131,17 +161,48 @@ class QReg:
             scores = score_hypotheses(R, t, problem.p, problem.q, problem.threshold, weights,
                                       sequential=options.scoring == "sequential", seed=problem.seed)
             best_R, best_t = R[scores.best], t[scores.best]
-        diagnostics.update(best_correspondence=int(valid[corr[scores.best]]),
+        anchors = valid[corr]  # correspondence each hypothesis maps exactly (a two-point one: its first match)
+        w_max = 1.0 if weights is None else max(float(np.max(weights)), 1e-300)
+
+        def with_two_point(R, t, anchors, scores):
+            """The hypotheses plus the two-point ones (QRegOptions.two_point), scored; merged (R, t, anchors, scores)."""
+            R2, t2, pairs = two_point_hypotheses(problem, fr, ~(ok_p & ok_q), anchors, scores.support, options)
+            diagnostics["two_point_hypotheses"] = len(R2)
+            if not len(R2):
+                return R, t, anchors, scores
+            s2 = score_hypotheses(R2, t2, problem.p, problem.q, problem.threshold, weights,
+                                  sequential=options.scoring == "sequential", seed=problem.seed)
+            return (np.concatenate([R, R2]), np.concatenate([t, t2]), np.concatenate([anchors, pairs[:, 0]]),
+                    merge_scores(scores, s2))
+
+        # Gate (two_point_below): the pairs only where the search found little support -- after the LO for qreg
+        # (at 0.5-5 % inliers it has found the pose, and the pairs only cost time: docs/quality.md), on the best
+        # one-point hypothesis for q.
+        two_point = options.two_point != "off"
+        if two_point and not self.local_optimisation and scores.support[scores.best] / w_max < options.two_point_below:
+            with timed(timings, "two_point"):
+                R, t, anchors, scores = with_two_point(R, t, anchors, scores)
+                best_R, best_t = R[scores.best], t[scores.best]
+        diagnostics.update(best_correspondence=int(anchors[scores.best]),
                            best_support=float(scores.support[scores.best]),
                            median_support=float(np.median(scores.support)),
                            exactly_scored=int(scores.exact.sum()))
 
         if self.local_optimisation:
+            def lo_from(R, t, anchors, scores):
+                return multi_start_local_optimisation(R, t, scores.support, scores.best, problem.p, problem.q,
+                                                      fr.normals_q, problem.threshold, weights, options, problem.seed,
+                                                      anchors=anchors, normals_p=fr.normals_p)
+
             with timed(timings, "local_optimisation"):  # section 3.3: LO from the best distinct hypotheses
-                lo, lo_diag = multi_start_local_optimisation(R, t, scores.support, scores.best, problem.p,
-                                                             problem.q, fr.normals_q, problem.threshold, weights,
-                                                             options, problem.seed, anchors=valid[corr],
-                                                             normals_p=fr.normals_p)
+                lo, lo_diag = lo_from(R, t, anchors, scores)
+            if two_point and lo.support / w_max < options.two_point_below:
+                with timed(timings, "two_point"):  # the LO again, its starts now from both kinds of hypotheses
+                    R, t, anchors, scores = with_two_point(R, t, anchors, scores)
+                    lo2, lo2_diag = lo_from(R, t, anchors, scores)
+                    diagnostics["two_point_used"] = bool(lo2.cost < lo.cost)  # lower MSAC cost wins
+                    if lo2.cost < lo.cost:
+                        lo, lo_diag = lo2, lo2_diag
             best_R, best_t = lo.R, lo.t
             diagnostics.update(lo_diag)
         # The strongest hypothesis that disagrees with the final pose estimates what a wrong pose reaches by
@@ -152,5 +213,57 @@ class QReg:
         diagnostics.update(runner_up_support=runner_up, support=support)
         return Estimate(best_R, best_t, len(R), timings, diagnostics, support=support, runner_up=runner_up)
 
+
+def two_point_hypotheses(problem: Problem, fr: PatchFrames, degenerate, anchors, support, options: QRegOptions):
+    """Two-correspondence poses of oriented points (``QRegOptions.two_point``), ~linear in K.
+
+    Pairs: "neighbours": each ``degenerate`` (K,) bool match (its patch has two nearly equal eigenvalues, so no
+    one-point pose) with its ``two_point_neighbours`` nearest matched source points farther than
+    ``TWO_POINT_MIN_LENGTH`` thresholds; "anchors": the first ``two_point_anchors`` distinct correspondences of
+    the one-point hypotheses in support order (``anchors`` (H,), ``support`` (H,)), each with every other match.
+    Only pairs and normal sign patterns that pass :func:`qreg3d.hypotheses.oriented_pair_consistency` (quadric
+    normals) become hypotheses.  Returns R (H2, 3, 3), t (H2, 3), pairs (H2, 2) int64 (source -> target poses).
+    """
+    p, q, tau, K = problem.p, problem.q, problem.threshold, len(problem.p)
+    min_length = TWO_POINT_MIN_LENGTH * tau
+    parts = []
+    if options.two_point in ("neighbours", "both") and degenerate.any() and options.two_point_neighbours > 0:
+        centres = np.flatnonzero(degenerate)
+        dist, idx = cKDTree(p).query(p[centres], k=min(TWO_POINT_QUERY, K))
+        dist, idx = dist.reshape(len(centres), -1), idx.reshape(len(centres), -1)
+        far = dist > min_length
+        # the first m neighbours beyond the minimum length (kd-tree order: ascending distance)
+        keep = far & (np.cumsum(far, axis=1) <= options.two_point_neighbours)
+        rows, cols = np.nonzero(keep)
+        parts.append(np.stack([centres[rows], idx[rows, cols]], axis=1))
+    if options.two_point in ("anchors", "both") and options.two_point_anchors > 0:
+        order = anchors[np.lexsort((np.arange(len(support)), -support))]
+        first = np.sort(np.unique(order, return_index=True)[1])[:options.two_point_anchors]
+        top = order[first]
+        # length consistency first (cheap, rejects most pairs), then the normal tests on the survivors; in chunks
+        # of anchors so the (chunk, K) distance arrays stay small whatever K is
+        for s in range(0, len(top), TWO_POINT_CHUNK):
+            a = top[s:s + TWO_POINT_CHUNK]
+            dA = np.linalg.norm(p[None] - p[a, None], axis=-1)
+            dB = np.linalg.norm(q[None] - q[a, None], axis=-1)
+            rows, cols = np.nonzero((np.abs(dA - dB) < 2 * tau) & (dA > min_length))
+            parts.append(np.stack([a[rows], cols], axis=1))
+    pairs = np.concatenate(parts).astype(np.int64) if parts else np.empty((0, 2), np.int64)
+    ok = oriented_pair_consistency(p, q, fr.normals_p, fr.normals_q, pairs, tau, min_length=min_length,
+                                   angle_tol=TWO_POINT_ANGLE_TOL)
+    rows, cols = np.nonzero(ok)
+    R, t = hypotheses_from_oriented_pairs(p, q, fr.normals_p, fr.normals_q, pairs[rows], PAIR_SIGNS[cols])
+    return R, t, pairs[rows]
+
+
+def merge_scores(a: Scores, b: Scores) -> Scores:
+    """Scores of hypotheses ``a`` then ``b`` (scored separately on the same matches): the best is chosen as
+    :func:`qreg3d.scoring.score_hypotheses` does (support, then truncated cost, then index)."""
+    sa, sb = a.support[a.best], b.support[b.best]
+    take_b = sb > sa or (sb == sa and b.best_cost < a.best_cost)
+    return Scores(support=np.concatenate([a.support, b.support]), best=len(a.support) + b.best if take_b else a.best,
+                  best_cost=b.best_cost if take_b else a.best_cost, exact=np.concatenate([a.exact, b.exact]))
+
 __all__ = ["DEFAULT_SPECTRUM_TOL", "FIT_CHUNK", "FRAME_KINDS", "PatchFrames", "QReg", "QRegOptions",
-           "correspondence_frames"]
+           "TWO_POINT_ANGLE_TOL", "TWO_POINT_CHUNK", "TWO_POINT_MIN_LENGTH", "TWO_POINT_MODES", "TWO_POINT_QUERY",
+           "correspondence_frames", "merge_scores", "two_point_hypotheses"]

@@ -1,0 +1,148 @@
+"""Two-point oriented hypotheses (section 3.2's second case): solver, pair filter, errors, qreg's option."""
+import numpy as np
+import pytest
+from helpers import random_rotation
+
+import qreg3d
+from qreg3d.data.synthetic import correspondences_from_ground_truth, scan_pair
+from qreg3d.hypotheses import PAIR_SIGNS, hypotheses_from_oriented_pairs, oriented_pair_consistency
+from qreg3d.metrics import rotation_error
+
+
+def unit(v):
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def oriented_problem(rng, R, t, K=40):
+    """K exact oriented correspondences (source -> target by R, t); target normals with random signs."""
+    p = rng.uniform(-1, 1, (K, 3))
+    n = unit(rng.normal(size=(K, 3)))
+    flips = rng.choice([-1.0, 1.0], K)
+    return p, p @ R.T + t, n, (n @ R.T) * flips[:, None], flips
+
+
+def sign_column(si, sj):
+    return int(np.flatnonzero((PAIR_SIGNS == [si, sj]).all(axis=1))[0])
+
+
+@pytest.mark.parametrize("angle", [None, 30.0, 179.9])
+def test_two_exact_oriented_correspondences_give_the_exact_pose(angle):
+    rng = np.random.default_rng(3)
+    R, t = random_rotation(rng, angle), rng.normal(size=3)
+    p, q, n, m, flips = oriented_problem(rng, R, t)
+    pairs = np.array([[i, (i + 5) % len(p)] for i in range(len(p))])
+    ok = oriented_pair_consistency(p, q, n, m, pairs, 0.01, min_length=0.1)
+    true_col = np.array([sign_column(flips[i], flips[j]) for i, j in pairs])
+    long_enough = np.linalg.norm(p[pairs[:, 1]] - p[pairs[:, 0]], axis=1) > 0.1
+    normals_off_d = np.array([max(np.linalg.norm(np.cross(n[i], unit(p[j] - p[i]))),
+                                  np.linalg.norm(np.cross(n[j], unit(p[j] - p[i])))) > np.sin(np.radians(20))
+                              for i, j in pairs])
+    # the true sign pattern of every well-posed pair passes the filter
+    np.testing.assert_array_equal(ok[np.arange(len(pairs)), true_col], long_enough & normals_off_d)
+    good = np.flatnonzero(ok[np.arange(len(pairs)), true_col])
+    Rh, th = hypotheses_from_oriented_pairs(p, q, n, m, pairs[good], PAIR_SIGNS[true_col[good]])
+    assert Rh.shape == (len(good), 3, 3) and th.shape == (len(good), 3)
+    np.testing.assert_allclose(Rh, np.broadcast_to(R, Rh.shape), atol=1e-9)
+    np.testing.assert_allclose(th, np.broadcast_to(t, th.shape), atol=1e-9)
+    np.testing.assert_allclose(np.linalg.det(Rh), 1.0, atol=1e-12)
+
+
+def test_default_signs_are_plus_one():
+    rng = np.random.default_rng(4)
+    R, t = random_rotation(rng), rng.normal(size=3)
+    p, q, n, _, _ = oriented_problem(rng, R, t, K=2)
+    Rh, th = hypotheses_from_oriented_pairs(p, q, n, n @ R.T, np.array([[0, 1]]))
+    np.testing.assert_allclose(Rh[0], R, atol=1e-9)
+    np.testing.assert_allclose(th[0], t, atol=1e-9)
+
+
+def test_filter_rejects_inconsistent_pairs():
+    rng = np.random.default_rng(5)
+    R, t = random_rotation(rng), rng.normal(size=3)
+    # source: two points 1 apart along x, normals well off that direction
+    p = np.array([[0.0, 0, 0], [1.0, 0, 0]])
+    n = unit(np.array([[0.3, 1.0, 0.2], [0.5, 0.1, 1.0]]))
+    q, m = p @ R.T + t, n @ R.T
+    pair = np.array([[0, 1]])
+
+    def accepted(p_=p, q_=q, n_=n, m_=m, **kw):
+        return oriented_pair_consistency(p_, q_, n_, m_, pair, 0.01, min_length=kw.get("min_length", 0.1))[0]
+
+    assert accepted().tolist() == [True, False, False, False]
+    q_long = q.copy()
+    q_long[1] += 0.05 * unit(q[1] - q[0])  # 5 cm longer: beyond 2 x the 1 cm threshold
+    assert not accepted(q_=q_long).any()
+    m_turned = m.copy()
+    m_turned[1] = unit(m[1] + 0.8 * np.cross(m[1], unit(q[1] - q[0])))  # ~40 deg about the pair's direction
+    assert not accepted(m_=m_turned).any()
+    assert not accepted(min_length=2.0).any()  # shorter than the minimum length
+    assert accepted(m_=-m).tolist() == [False, False, False, True]  # both target normals flipped
+    mirror = np.diag([1.0, 1.0, -1.0])  # a reflection keeps every angle but the handedness
+    assert not accepted(q_=p @ mirror, m_=n @ mirror).any()
+    along = np.array([[1.0, 0, 0], [1.0, 0.1, 0]])  # both normals near d: rotation about d undefined
+    assert not accepted(n_=unit(along), m_=unit(along) @ R.T).any()
+
+
+@pytest.mark.parametrize("bad", ["pairs", "normals", "signs"])
+def test_shape_errors(bad):
+    p = np.zeros((4, 3))
+    pairs, normals, signs = np.array([[0, 1]]), np.ones((4, 3)), np.ones((1, 2))
+    if bad == "pairs":
+        pairs = np.array([0, 1])
+    elif bad == "normals":
+        normals = np.ones((3, 3))
+    else:
+        signs = np.ones((2, 2))
+    with pytest.raises(ValueError, match=bad):
+        hypotheses_from_oriented_pairs(p, p, normals, np.ones((4, 3)), pairs, signs)
+    if bad != "signs":
+        with pytest.raises(ValueError, match=bad):
+            oriented_pair_consistency(p, p, normals, np.ones((4, 3)), pairs, 0.1, min_length=0.0)
+
+
+def test_unknown_two_point_mode_is_an_error():
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(200, 3))
+    with pytest.raises(ValueError, match="two_point"):
+        qreg3d.register(x, x, np.c_[np.arange(50), np.arange(50)], method="qreg", two_point="all")
+
+
+@pytest.fixture(scope="module")
+def room():
+    pair = scan_pair("room", overlap=0.6, seed=0, resolution=(160, 120))
+    corr, _ = correspondences_from_ground_truth(pair.source, pair.target, pair.transformation, 1000, 0.05)
+    return pair, corr
+
+
+@pytest.mark.parametrize("mode", ["neighbours", "anchors", "both"])
+def test_qreg_with_two_point_hypotheses_registers(room, mode):
+    pair, corr = room
+    opts = dict(method="qreg", two_point=mode, two_point_anchors=32, two_point_below=np.inf)  # ungated
+    res = qreg3d.register(pair.source, pair.target, corr, **opts)
+    assert rotation_error(res.rotation, pair.transformation[:3, :3]) < 2.0
+    assert np.linalg.norm(res.translation - pair.transformation[:3, 3]) < 0.05
+    d = res.diagnostics
+    assert d["two_point_hypotheses"] > 0 and res.num_hypotheses > 4 * d["num_valid"]
+    again = qreg3d.register(pair.source, pair.target, corr, **opts)
+    np.testing.assert_array_equal(res.transformation, again.transformation)
+
+
+@pytest.mark.parametrize("method", ["qreg", "q"])
+def test_two_point_gate(room, method):
+    # 50 true matches of 1000: the found pose has more support than a gate of 10, less than one of 1000
+    pair, corr = room
+    skipped = qreg3d.register(pair.source, pair.target, corr, method=method, two_point="anchors", two_point_below=10)
+    assert "two_point_hypotheses" not in skipped.diagnostics
+    plain = qreg3d.register(pair.source, pair.target, corr, method=method, two_point="off")
+    np.testing.assert_array_equal(skipped.transformation, plain.transformation)
+    ran = qreg3d.register(pair.source, pair.target, corr, method=method, two_point="anchors", two_point_below=1000,
+                          two_point_anchors=32)
+    assert ran.diagnostics["two_point_hypotheses"] > 0
+    # q returns an unrefined hypothesis: a few degrees off, as plain q's own
+    assert rotation_error(ran.rotation, pair.transformation[:3, :3]) < (2.0 if method == "qreg" else 5.0)
+
+
+def test_off_adds_no_hypotheses(room):
+    pair, corr = room
+    res = qreg3d.register(pair.source, pair.target, corr, method="qreg")
+    assert "two_point_hypotheses" not in res.diagnostics and res.num_hypotheses == 4 * res.diagnostics["num_valid"]
