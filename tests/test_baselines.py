@@ -236,8 +236,9 @@ def test_kiss_matcher_raw_scans_end_to_end(room):
     assert rotation_error(T[:3, :3], R) < 3.0 and np.linalg.norm(T[:3, 3] - t) < 0.15
     assert res.diagnostics["num_matches"] > res.diagnostics["kiss_final_inliers"] >= 30
     assert {"voxelization", "features", "matching", "pruning", "solver", "total"} <= set(res.timings)
-    with pytest.raises(ValueError, match="voxel_size must be >= 0.005"):
-        kiss_matcher_register_clouds(pair.source, pair.target, voxel_size=0.001)
+    for too_small in (0.001, 0.005):  # KISS-Matcher itself raises a RuntimeError at exactly 5 mm
+        with pytest.raises(ValueError, match="voxel_size must be > 0.005"):
+            kiss_matcher_register_clouds(pair.source, pair.target, voxel_size=too_small)
     with pytest.raises(ValueError, match=r"source: expected a non-empty \(N, 3\)"):
         kiss_matcher_register_clouds(pair.source[:, :2], pair.target, voxel_size=0.05)
 

@@ -341,6 +341,8 @@ def register_raw_pair(pair, spec: MethodSpec, voxel: float, threshold, seed: int
     t0 = time.perf_counter()
     try:
         if hasattr(estimator, "register_clouds"):
+            if "seed" in _field_types(estimator.Options):  # the pair's seed, as every other method gets
+                options = {"seed": seed, **options}
             res = estimator.register_clouds(pair.source, pair.target, voxel, estimator.Options(**options))
         else:
             res = api.register_clouds(pair.source, pair.target, voxel_size=voxel, method=spec.name, seed=seed,

@@ -21,7 +21,7 @@ import numpy as np
 
 from .base import Estimate, Problem
 
-MIN_VOXEL = 5e-3  # KISSMatcherConfig refuses smaller voxels ("Too small voxel size")
+MIN_VOXEL = 5e-3  # KISSMatcherConfig refuses this voxel and smaller ones ("Too small voxel size")
 
 
 def _kiss_matcher():
@@ -36,8 +36,8 @@ def _matcher(voxel_size: float):
     """A fresh ``KISSMatcher(KISSMatcherConfig(voxel_size))`` (the config constructor: the float one leaves
     the matcher's stages unset)."""
     km = _kiss_matcher()
-    if not (np.isfinite(voxel_size) and voxel_size >= MIN_VOXEL):
-        raise ValueError(f"kiss-matcher: voxel_size must be >= {MIN_VOXEL} (KISS-Matcher's own limit), "
+    if not (np.isfinite(voxel_size) and voxel_size > MIN_VOXEL):  # the library refuses 5 mm itself (RuntimeError)
+        raise ValueError(f"kiss-matcher: voxel_size must be > {MIN_VOXEL} (KISS-Matcher's own limit), "
                          f"got {voxel_size!r}")
     return km.KISSMatcher(km.KISSMatcherConfig(float(voxel_size)))
 
@@ -62,7 +62,7 @@ class KISSMatcherOptions:
     Attributes:
         voxel_size: the ``KISSMatcherConfig`` voxel (ROBIN noise bound = voxel, solver noise bound =
             0.75 voxel); None (default): qreg3d's inlier threshold, so the peer gets the same tolerance as
-            every other estimator.  Must be >= 5 mm.
+            every other estimator.  Must be > 5 mm.
     """
 
     voxel_size: float | None = None
@@ -122,7 +122,7 @@ def kiss_matcher_register_clouds(source, target, voxel_size: float) -> KISSMatch
 
     Args:
         source (N, 3), target (M, 3): array-likes of points (converted to float32, as the binding takes them).
-        voxel_size: KISS-Matcher's resolution (``KISSMatcherConfig``'s default is 0.3 m), >= 5 mm.
+        voxel_size: KISS-Matcher's resolution (``KISSMatcherConfig``'s default is 0.3 m), > 5 mm.
     """
     start = time.perf_counter()
     clouds = []
