@@ -14,8 +14,9 @@ otherwise: curvature-oriented normals, scores as weights, surfaces at voxel / 2)
 ``python benchmarks/peers.py``: the 19 shared pairs (fragments as stored, threshold 7.5 cm, protocol 3dmatch-rmse)
 at 4 / 5 / 6 cm, the 3 KITTI raw scans at 0.3 m (protocol kitti), the 4 bunny pairs (2 mm clouds, protocol
 3dmatch-rmse with the bunny's 7.5 mm) at 3 / 4 / 6 mm.  Rules: mutual nearest neighbours (the default),
-one-way nearest neighbours, Lowe's ratio test at 0.9 on the one-way matches, and mutual + ratio 0.9
-(``features.match_clouds(mutual=, ratio=)`` then ``qreg3d.register``: what ``register_clouds`` runs); and, for
+one-way nearest neighbours, Lowe's ratio test at 0.9 on the one-way matches, mutual + ratio 0.9, and the 2
+nearest target descriptors of each source keypoint (top-2) (``features.match_clouds(mutual=, ratio=, top_k=)``
+then ``qreg3d.register``: what ``register_clouds`` runs); and, for
 reference, mutual matching of FPFH with Open3D's normal signs (``orient_voxels=None``, register_clouds before
 ``ORIENT_VOXELS``).  Columns:
 RR, mean inlier ratio (GT residual < 10 cm / 0.6 m / 8 mm), mean number of matches, median time of the whole
@@ -42,7 +43,7 @@ from qreg3d.preprocess import voxel_downsample
 VOXEL = 0.05
 VARIANTS = {"Open3D signs": None, "curvature, 3 voxels": 3 * VOXEL, "curvature, 5 voxels": 5 * VOXEL}
 RULES = {"mutual": {"mutual": True}, "one-way": {"mutual": False}, "ratio 0.9": {"mutual": False, "ratio": 0.9},
-         "mutual + ratio 0.9": {"mutual": True, "ratio": 0.9},
+         "mutual + ratio 0.9": {"mutual": True, "ratio": 0.9}, "top-2": {"mutual": False, "top_k": 2},
          "mutual, Open3D normal signs": {"mutual": True, "orient_voxels": None}}  # before ORIENT_VOXELS
 # label, loader, data folder, loader keywords, protocol, inlier threshold (None: register's rule), voxels, IR radius
 RULE_SETTINGS = (

@@ -178,3 +178,23 @@ def test_match_features_ratio_test_keeps_only_distinct_nearest_neighbours():
             qreg3d.features.match_features(fa, fb, ratio=bad)
     with pytest.raises(ValueError, match="ratio= is for features='fpfh'"):
         qreg3d.features.match_clouds(fa, fb, 0.05, features="learned", ratio=0.9)
+
+
+def test_match_features_top_k_keeps_the_k_nearest_of_each_point():
+    """``top_k=2``: every point of a with its two nearest descriptors of b, nearest first (one-way only)."""
+    fa = np.array([[0.0, 0.0], [1.0, 0.0], [8.0, 8.0]])
+    fb = np.array([[0.1, 0.0], [1.0, 0.45], [1.0, -0.48], [9.0, 9.0]])
+    match = qreg3d.features.match_features
+    corr, scores = match(fa, fb, mutual=False, top_k=2)
+    np.testing.assert_array_equal(corr, [[0, 0], [0, 1], [1, 1], [1, 2], [2, 3], [2, 1]])
+    assert scores.shape == (6,) and scores[0] > scores[1] and scores[2] > scores[3]
+    np.testing.assert_array_equal(match(fa, fb, mutual=False, top_k=1)[0], match(fa, fb, mutual=False)[0])
+    with pytest.raises(ValueError, match="pass mutual=False"):
+        match(fa, fb, top_k=2)
+    with pytest.raises(ValueError, match="do not combine"):
+        match(fa, fb, mutual=False, top_k=2, ratio=0.9)
+    for bad in (0, 1.5, "2", True):
+        with pytest.raises(ValueError, match="top_k must be an integer >= 1"):
+            match(fa, fb, mutual=False, top_k=bad)
+    with pytest.raises(ValueError, match="top_k= is for features='fpfh'"):
+        qreg3d.features.match_clouds(fa, fb, 0.05, features="learned", top_k=2)

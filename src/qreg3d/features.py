@@ -99,16 +99,36 @@ def _check_ratio(ratio):
         raise ValueError(f"ratio must be a number in (0, 1] or None, got {ratio!r}")
 
 
-def match_features(fa: np.ndarray, fb: np.ndarray, *, mutual: bool = True, ratio: float | None = None):
+def _check_top_k(top_k, mutual):
+    if isinstance(top_k, bool) or not isinstance(top_k, (int, np.integer)) or top_k < 1:
+        raise ValueError(f"top_k must be an integer >= 1, got {top_k!r}")
+    if top_k > 1 and mutual:
+        raise ValueError("top_k > 1 keeps several matches per point, which mutual matching rules out; "
+                         "pass mutual=False")
+
+
+def match_features(fa: np.ndarray, fb: np.ndarray, *, mutual: bool = True, ratio: float | None = None,
+                   top_k: int = 1):
     """Nearest neighbours in feature space (:func:`nearest_neighbours`: exact, as ``cKDTree``).
 
     Args: fa (N, D), fb (M, D) descriptors.  mutual: only pairs that are each other's nearest neighbour.
         ratio: also Lowe's ratio test, keep a's nearest neighbour in b only where its distance is below
         ``ratio`` x the second nearest's (exact 2-NN by ``cKDTree``); None (default): no ratio test.
+        top_k: each point of a matched to its ``top_k`` nearest in b (exact k-NN by ``cKDTree``; needs
+            ``mutual=False``, no ratio test); 1 (default): the nearest only.
     Returns: (corr (K, 2) int64 rows (index in a, index in b), scores (K,) in (0, 1], higher = closer:
         ``1 / (1 + d / median d)`` of the feature distance d of the kept pairs).
     """
     _check_ratio(ratio)
+    _check_top_k(top_k, mutual)
+    if top_k > 1:
+        if ratio is not None:
+            raise ValueError("top_k > 1 and a ratio test do not combine (the ratio test keeps one match)")
+        k = min(int(top_k), len(fb))
+        d, j = cKDTree(np.asarray(fb, dtype=np.float64)).query(np.asarray(fa, dtype=np.float64), k=k, workers=-1)
+        d, j = d.reshape(len(fa), k).ravel(), j.reshape(len(fa), k).ravel()
+        med = np.median(d) if len(d) else 1.0
+        return (np.c_[np.repeat(np.arange(len(fa)), k), j].astype(np.int64), 1.0 / (1.0 + d / (med + 1e-12)))
     d_ab, j = nearest_neighbours(fa, fb)
     rows = np.arange(len(fa))
     keep = np.ones(len(fa), dtype=bool)
@@ -133,14 +153,14 @@ def keypoint_subset(n: int, max_keypoints: int | None) -> np.ndarray | None:
 
 def fpfh_correspondences(source, target, voxel_size: float, *, mutual: bool = True,
                          max_keypoints: int | None = MAX_KEYPOINTS, orient_radius: float | None = None,
-                         ratio: float | None = None):
+                         ratio: float | None = None, top_k: int = 1):
     """Voxel-downsample both clouds, compute FPFH and match.
 
     ``max_keypoints``: a cloud with more voxel centroids is described and matched at an evenly strided subset of
     that many (:func:`keypoint_subset`; the histograms still see every centroid as a neighbour).
     ``orient_radius``: orient the normals by curvature within this radius first (rotation-invariant FPFH,
     :func:`~qreg3d.descriptors.fpfh`); None: Open3D's signs (PointDSC / SC2-PCR settings).
-    ``mutual``, ``ratio``: the matching rule (:func:`match_features`).
+    ``mutual``, ``ratio``, ``top_k``: the matching rule (:func:`match_features`).
     Returns:
         (src_down (N', 3), tgt_down (M', 3), corr (K, 2) int64 indices into the downsampled clouds,
         scores (K,)).
@@ -148,7 +168,7 @@ def fpfh_correspondences(source, target, voxel_size: float, *, mutual: bool = Tr
     src, tgt = feature_points(source, target, voxel_size, MIN_FEATURE_POINTS, "FPFH")
     keep = [keypoint_subset(len(c), max_keypoints) for c in (src, tgt)]
     fs, ft = (fpfh(c, voxel_size, orient_radius=orient_radius, indices=k) for c, k in zip((src, tgt), keep))
-    corr, scores = match_features(fs, ft, mutual=mutual, ratio=ratio)
+    corr, scores = match_features(fs, ft, mutual=mutual, ratio=ratio, top_k=top_k)
     for col, k in enumerate(keep):  # back to indices into the downsampled clouds
         if k is not None:
             corr[:, col] = k[corr[:, col]]
@@ -184,7 +204,8 @@ class Matches:
 
 def match_clouds(source, target, voxel_size: float, *, features: str = "fpfh", mutual: bool | None = None,
                  checkpoint=None, max_keypoints: int | None = MAX_KEYPOINTS,
-                 orient_voxels: float | None = ORIENT_VOXELS, ratio: float | None = None) -> Matches:
+                 orient_voxels: float | None = ORIENT_VOXELS, ratio: float | None = None,
+                 top_k: int = 1) -> Matches:
     """The raw-scan front end: downsample, describe, match; and the denser clouds for the local surfaces.
 
     Descriptors of the clouds downsampled at ``voxel_size`` (FPFH with Open3D, or ``features="learned"``: the
@@ -203,6 +224,8 @@ def match_clouds(source, target, voxel_size: float, *, features: str = "fpfh", m
             chosen by measurement, see the constant); None: Open3D's signs.
         ratio: FPFH: also Lowe's ratio test at this ratio (:func:`match_features`); None (default, chosen by
             measurement: benchmarks/fpfh_front_end.py, docs/quality.md): none.
+        top_k: FPFH: each source keypoint matched to its ``top_k`` nearest target descriptors (``mutual=False``);
+            1 (default, chosen by the same measurement): the nearest only.
     Returns:
         :class:`Matches`; ValueError when fewer than 3 matches are found.
     """
@@ -212,7 +235,10 @@ def match_clouds(source, target, voxel_size: float, *, features: str = "fpfh", m
         raise ValueError("checkpoint= is for features='learned'")
     if ratio is not None and features != "fpfh":
         raise ValueError("ratio= is for features='fpfh'")
+    if top_k != 1 and features != "fpfh":
+        raise ValueError("top_k= is for features='fpfh'")
     _check_ratio(ratio)
+    _check_top_k(top_k, True if mutual is None else mutual)
     if not (isinstance(voxel_size, (int, float)) and np.isfinite(voxel_size) and voxel_size > 0):
         raise ValueError(f"voxel_size must be a positive number, got {voxel_size!r}")
     if orient_voxels is not None and not (isinstance(orient_voxels, (int, float)) and np.isfinite(orient_voxels)
@@ -231,7 +257,7 @@ def match_clouds(source, target, voxel_size: float, *, features: str = "fpfh", m
     else:
         src, tgt, corr, scores = fpfh_correspondences(source, target, voxel_size,
                                                       mutual=True if mutual is None else mutual,
-                                                      max_keypoints=max_keypoints, ratio=ratio,
+                                                      max_keypoints=max_keypoints, ratio=ratio, top_k=top_k,
                                                       orient_radius=None if orient_voxels is None
                                                       else orient_voxels * voxel_size)
     if len(corr) < 3:

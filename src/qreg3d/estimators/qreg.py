@@ -14,7 +14,7 @@ from ..hypotheses import (PAIR_SIGNS, PROPER_SIGNS, consistent_spectra, distinct
 from ..refine import LocalOptimisationOptions, multi_start_local_optimisation
 from ..scoring import Scores, score_hypotheses
 from ..surface import curvature_frames, fit_local_quadrics, local_frames, orient_axes_by_moments, pca_frames
-from .base import Estimate, Problem, timed
+from .base import Estimate, Problem, options_with_defaults, timed
 
 FRAME_KINDS = {  # patches (K, k, 3), centres (K, 3) -> Frames
     "quadric": lambda patches, centres: local_frames(fit_local_quadrics(patches, centres)),  # section 3.1
@@ -41,10 +41,11 @@ class QRegOptions(LocalOptimisationOptions):
             are counted on all K; cost ~linear in K) or "exhaustive" (the paper: every hypothesis on all K).
             :func:`qreg3d.scoring.score_hypotheses`; compared in benchmarks/speed.py (docs/speed.md).
         two_point: extra two-correspondence hypotheses from oriented points (section 3.2's second case;
-            :func:`two_point_hypotheses`, measured in benchmarks/two_point.py): "off" (default), "neighbours"
+            :func:`two_point_hypotheses`, measured in benchmarks/two_point.py): "off", "neighbours"
             (each match whose patch fails ``distinct_tol`` paired with its ``two_point_neighbours`` nearest
             matched source points beyond ``TWO_POINT_MIN_LENGTH`` thresholds), "anchors" (the correspondences of
-            the ``two_point_anchors`` best one-point hypotheses, each paired with every match), or "both".
+            the ``two_point_anchors`` best one-point hypotheses, each paired with every match; the default), or
+            "both".
             They are scored like the one-point ones and join the LO starts.
         two_point_anchors, two_point_neighbours: sizes of those pair sets (cost ~ anchors x K, neighbours x K).
         two_point_below: the two-point hypotheses are only formed when the local optimisation's pose (``q``: the
@@ -59,10 +60,10 @@ class QRegOptions(LocalOptimisationOptions):
     signs: str = "enumerate"
     use_scores: bool = True
     scoring: str = "sequential"
-    two_point: str = "off"
-    two_point_anchors: int = 256
+    two_point: str = "anchors"
+    two_point_anchors: int = 512
     two_point_neighbours: int = 12
-    two_point_below: float = 50.0
+    two_point_below: float = 20.0
 
 
 TWO_POINT_MODES = ("off", "neighbours", "anchors", "both")
@@ -114,13 +115,16 @@ def correspondence_frames(problem: Problem, signs: str = "enumerate", kind: str 
 
 class QReg:
     """Q-REG estimator; ``local_optimisation=False`` gives the paper's plain Q; ``frames`` picks the local
-    frames ("quadric", or the ablation's "pca" / "pcd")."""
+    frames ("quadric", or the ablation's "pca" / "pcd").  Only ``qreg`` adds the two-point hypotheses by default:
+    ``q`` and the frame ablations stay the paper's one-point search (``two_point="off"``) unless asked."""
 
     Options = QRegOptions
     min_correspondences = 3
 
     def __init__(self, name: str, local_optimisation: bool, frames: str = "quadric"):
         self.name, self.local_optimisation, self.frames = name, local_optimisation, frames
+        if not (local_optimisation and frames == "quadric"):
+            self.Options = options_with_defaults(QRegOptions, two_point="off")
 
     def estimate(self, problem: Problem, options: QRegOptions) -> Estimate:
         if options.signs not in ("enumerate", "moments"):
