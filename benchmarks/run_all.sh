@@ -18,6 +18,14 @@ python real_pairs.py --ratios "" --methods "$ALL;open3d-ransac-50k;open3d-ransac
 python real_pairs.py --ratios 0.05,0.01 --no-fpfh --methods "$ALL;open3d-ransac-50k;open3d-ransac-1k" \
   > results_estimators_gt.md
 python speed.py > results_speed.md
+python neighbour_ties.py > results_neighbour_ties.md
+# quality (issue 12, docs/quality.md): the two-point and anchored LO steps, the FPFH front end
+(echo '<!-- python benchmarks/real_pairs.py --methods "qreg;qreg:two_point=off;qreg:two_point=off,lo_anchored=0" --ratios 0.05,0.02,0.01,0.005,0.003,0.002 --stages   (issue 12, docs/quality.md; 2-core machine shared with other jobs: times are noisy, compare rows of one setting) -->'; echo
+ python real_pairs.py --methods "qreg;qreg:two_point=off;qreg:two_point=off,lo_anchored=0" \
+   --ratios 0.05,0.02,0.01,0.005,0.003,0.002 --stages) > results_quality.md
+python two_point.py --ratios 0.05,0.005,0.003,0.002 --sweep 64,128,256,512 \
+  --methods "qreg:two_point=off;qreg;qreg:two_point=neighbours;qreg:two_point=anchors,two_point_below=inf"
+python fpfh_front_end.py > results_fpfh_front_end.md
 python trust_suite.py > results_trust_suite.md
 # Q-REG*: 3 seeds x 4 training configurations (800 CPU steps each, ~8 min; the preprocessing is cached), then the
 # table on the held-out pairs (needs torch: pip install -e "..[torch]")
