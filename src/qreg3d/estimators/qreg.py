@@ -2,7 +2,6 @@
 with (``qreg``, the paper's QL) or without (``q``) the local optimisation of section 3.3."""
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -94,8 +93,8 @@ def correspondence_frames(problem: Problem, signs: str = "enumerate", kind: str 
     """Local frames around both points of every correspondence (section 3.1: ``kind="quadric"``).
 
     One fit per distinct point (:meth:`Problem.unique`), in chunks of ``FIT_CHUNK``: every fit depends on its own
-    patch only, so this gives the same frames as one batched fit of all K.  The two sides run in two threads
-    (numpy and the kd-tree release the GIL; each side's numbers are computed exactly as alone)."""
+    patch only, so this gives the same frames as one batched fit of all K.  (The two sides in two threads were
+    slower on FPFH matches and 6 % faster at K = 5000: the kd-tree queries already use both cores; docs/speed.md.)"""
 
     def side_frames(side):
         first, inverse = problem.unique(side)
@@ -108,8 +107,7 @@ def correspondence_frames(problem: Problem, signs: str = "enumerate", kind: str 
             parts.append((axes, frames.eigenvalues, frames.gap, frames.normals))
         return [np.concatenate(a)[inverse] for a in zip(*parts)]
 
-    with ThreadPoolExecutor(2) as pool:
-        (ap, lp, gp, n_p), (aq, lq, gq, nq) = pool.map(side_frames, ("source", "target"))
+    (ap, lp, gp, n_p), (aq, lq, gq, nq) = map(side_frames, ("source", "target"))
     return PatchFrames(ap, aq, lp, lq, gp, gq, n_p, nq)
 
 
