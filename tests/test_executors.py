@@ -45,9 +45,12 @@ def reference(tmp_path_factory):
 def test_local_cluster_matches_one_worker_and_resumes(tmp_path, reference, capsys, monkeypatch):
     ref_out, ref = reference
     out = tmp_path / "out"
+    environ = dict(os.environ)
     assert cli.main(["bench", "--dataset", "synthetic-objects", "--methods", "q", "--correspondences", "gt-outliers",
                      "--K", "600", "--limit", "3",
                      "--executor", "dask", "--workers", "2", "--out", str(out)]) == 0
+    # the local cluster leaves the caller's environment as it was (dask writes OMP_NUM_THREADS=1 etc. into it)
+    assert dict(os.environ) == environ
     assert "[3/3]" in capsys.readouterr().err  # progress as pairs finish
     stamps = {p: p.stat().st_mtime_ns for p in (out / "pairs" / "q").glob("*.json")}
     # resume with one more method: q's records are read back, not recomputed; only ransac-1k runs on the cluster,

@@ -1,4 +1,5 @@
 """qreg3d view / qreg3d.viewer: what is shown, the page served, and the page rendered in headless Chromium."""
+import os
 import shutil
 import subprocess
 import urllib.request
@@ -137,13 +138,18 @@ def test_page_renders_the_clouds_in_headless_chromium(tmp_path, request):
     c, _ = correspondences_from_ground_truth(source, target, T, 1000, 0.1, seed=0)
     proc, url = _serve_cli(tmp_path, source, target, c)  # registers with qreg, as _registered does
     shot = tmp_path / "view.png"
+    # Headless Chromium (SwiftShader) draws every colour ~20 % lighter when MKL_NUM_THREADS=1 is in its environment
+    # (measured: 0 exact-colour pixels instead of 73 004 / 16 986), as a CI runner or an earlier dask cluster may
+    # leave it; the page itself is the same, so the browser gets the environment without the BLAS thread caps.
+    browser_env = {k: v for k, v in os.environ.items()
+                   if k not in ("MKL_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS")}
     command = [browser, "--headless=new", "--no-sandbox", "--use-gl=swiftshader", "--enable-unsafe-swiftshader",
                f"--screenshot={shot}", "--window-size=1200,800", "--virtual-time-budget=20000", url]
     try:
         # The clouds arrive over the websocket after the page loads; on a loaded machine the first screenshot
         # can come before them (seen once in ~10 runs), so take up to 3 and judge the last.
         for _ in range(3):
-            run = subprocess.run(command, capture_output=True, text=True, timeout=180)
+            run = subprocess.run(command, capture_output=True, text=True, timeout=180, env=browser_env)
             assert shot.exists(), f"chromium wrote no screenshot (rc {run.returncode}): {run.stderr[-500:]}"
             count = _colour_pixels(shot)
             if min(count.values()) > 0:

@@ -88,7 +88,18 @@ def _client(cfg):
     if cfg.scheduler is not None:
         sys.stderr.write(f"dask: connecting to {cfg.scheduler}\n")
         return Client(cfg.scheduler), None
-    cluster = LocalCluster(n_workers=cfg.workers, threads_per_worker=1, processes=True, dashboard_address=None)
+    # LocalCluster writes its workers' settings (OMP/MKL/OPENBLAS_NUM_THREADS=1, MALLOC_TRIM_THRESHOLD_,
+    # PYTHONHASHSEED, ...) into this process's os.environ to pass them on to the worker processes, and leaves them
+    # there: every process the caller starts afterwards would inherit them (a single-threaded BLAS; headless
+    # Chromium even renders other colours with MKL_NUM_THREADS=1, tests/test_viewer.py).  The workers are started
+    # by then, so the caller's environment is put back.
+    before = dict(os.environ)
+    try:
+        cluster = LocalCluster(n_workers=cfg.workers, threads_per_worker=1, processes=True, dashboard_address=None)
+    finally:
+        for key in set(os.environ) - set(before):
+            del os.environ[key]
+        os.environ.update(before)
     return Client(cluster), cluster
 
 
