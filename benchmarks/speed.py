@@ -34,7 +34,7 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 THRESHOLD = 0.075  # 3 x the 2.5 cm voxel, as benchmarks/real_pairs.py
 RATIOS = (0.05, 0.02, 0.01, 0.005, 0.003, 0.002)
-STAGES = ("surfaces", "hypotheses", "scoring", "local_optimisation", "runner_up", "trust", "total")
+STAGES = ("surfaces", "hypotheses", "scoring", "local_optimisation", "two_point", "runner_up", "trust", "total")
 PEERS = ("open3d-ransac-50k", "kiss-matcher")  # same cases, same register() call and trust step (docs/peers.md)
 RAW = (  # label, bench dataset, data folder, feature voxel: raw scans -> pose, as benchmarks/peers.py
     ("3DMatch raw fragments, 5 cm", "3dmatch-all", "3dmatch", 0.05),
@@ -219,7 +219,9 @@ def main():
         sel = [i for i in timed_cases if cases[i][0] == lab]
         med = lambda name, key: 1000 * np.median([best[i][name][key] for i in sel])  # noqa: E731
         for name in runs + PEERS:
-            rows.append([lab, name] + [f"{1000 * np.median([best[i][name]['stages'].get(s, np.nan) for i in sel]):.1f}"
+            # a stage a case skipped (qreg's gated two-point step) counts 0 there; one a code lacks: nan
+            skipped = lambda s: 0.0 if name in runs[:2] and s == "two_point" else np.nan  # noqa: E731
+            rows.append([lab, name] + [f"{1000 * np.median([best[i][name]['stages'].get(s, skipped(s)) for i in sel]):.1f}"
                                        for s in STAGES[:-1]] + [f"{med(name, 'wall'):.1f}", f"{med(name, 'cpu'):.1f}"])
             targets.setdefault(lab, {})[name] = {"wall": med(name, "wall") / 1000, "trust": np.median(
                 [best[i][name]["stages"].get("trust", 0.0) for i in sel])}
