@@ -84,9 +84,11 @@ def test_dead_worker_and_failed_task_are_rerun(tmp_path, reference, monkeypatch)
 
     monkeypatch.setattr(bench, "run_pair", crash_once)  # shipped to the workers by value (cloudpickle)
     out = tmp_path / "out"
+    environ = dict(os.environ)
     run(config(out, executor="dask", workers=2))
     assert dead.exists() and failed.exists()
     same_records(reference[0], out)
+    assert dict(os.environ) == environ  # the restarted worker's settings were not left behind either
 
 
 def test_bad_executor_options():

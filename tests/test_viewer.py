@@ -138,11 +138,10 @@ def test_page_renders_the_clouds_in_headless_chromium(tmp_path, request):
     c, _ = correspondences_from_ground_truth(source, target, T, 1000, 0.1, seed=0)
     proc, url = _serve_cli(tmp_path, source, target, c)  # registers with qreg, as _registered does
     shot = tmp_path / "view.png"
-    # Headless Chromium (SwiftShader) draws every colour ~20 % lighter when MKL_NUM_THREADS=1 is in its environment
+    # Headless Chromium (SwiftShader) drew every colour ~20 % lighter with MKL_NUM_THREADS=1 in its environment
     # (measured: 0 exact-colour pixels instead of 73 004 / 16 986), as a CI runner or an earlier dask cluster may
-    # leave it; the page itself is the same, so the browser gets the environment without the BLAS thread caps.
-    browser_env = {k: v for k, v in os.environ.items()
-                   if k not in ("MKL_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS")}
+    # leave it; the page itself is the same, so the browser gets a minimal environment of its own.
+    browser_env = {k: os.environ[k] for k in ("PATH", "HOME", "LANG", "TMPDIR") if k in os.environ}
     command = [browser, "--headless=new", "--no-sandbox", "--use-gl=swiftshader", "--enable-unsafe-swiftshader",
                f"--screenshot={shot}", "--window-size=1200,800", "--virtual-time-budget=20000", url]
     try:

@@ -88,25 +88,30 @@ def _client(cfg):
     if cfg.scheduler is not None:
         sys.stderr.write(f"dask: connecting to {cfg.scheduler}\n")
         return Client(cfg.scheduler), None
-    # LocalCluster writes its workers' settings (OMP/MKL/OPENBLAS_NUM_THREADS=1, MALLOC_TRIM_THRESHOLD_,
-    # PYTHONHASHSEED, ...) into this process's os.environ to pass them on to the worker processes, and leaves them
-    # there: every process the caller starts afterwards would inherit them (a single-threaded BLAS; headless
-    # Chromium even renders other colours with MKL_NUM_THREADS=1, tests/test_viewer.py).  The workers are started
-    # by then, so the caller's environment is put back.
-    before = dict(os.environ)
-    try:
-        cluster = LocalCluster(n_workers=cfg.workers, threads_per_worker=1, processes=True, dashboard_address=None)
-    finally:
-        for key in set(os.environ) - set(before):
-            del os.environ[key]
-        os.environ.update(before)
+    cluster = LocalCluster(n_workers=cfg.workers, threads_per_worker=1, processes=True, dashboard_address=None)
     return Client(cluster), cluster
+
+
+def _restore_environ(before: dict) -> None:
+    """Put ``os.environ`` back to ``before`` (keys added since removed, changed ones reset)."""
+    for key in set(os.environ) - set(before):
+        del os.environ[key]
+    os.environ.update(before)
 
 
 def _on_dask(run_pair, pending, cfg, protocol, pairs, todo):
     from distributed import as_completed as dask_completed
 
-    client, cluster = _client(cfg)
+    # A LocalCluster's nannies live in this process and write their workers' settings (OMP/MKL/OPENBLAS_NUM_THREADS=1,
+    # MALLOC_TRIM_THRESHOLD_, PYTHONHASHSEED, ...) into os.environ before each worker (re)start, and leave them
+    # there: every process started afterwards would inherit them (a single-threaded BLAS; headless Chromium even
+    # draws other colours, tests/test_viewer.py).  The caller's environment is put back when the cluster is up and
+    # again when the run ends (a restarted worker writes them again).
+    before = dict(os.environ)
+    try:
+        client, cluster = _client(cfg)
+    finally:
+        _restore_environ(before)
     run_id, queue, running = uuid.uuid4().hex[:8], iter(todo), dask_completed()
     futures = {}  # the client must hold every future: a dropped one is forgotten by the scheduler
 
@@ -131,6 +136,7 @@ def _on_dask(run_pair, pending, cfg, protocol, pairs, todo):
         client.close()
         if cluster is not None:
             cluster.close()
+        _restore_environ(before)
 
 
 def run_in_scratch(run_pair, cfg, protocol, pair, index) -> dict[str, bytes]:
