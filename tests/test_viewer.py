@@ -127,6 +127,9 @@ def _stop(proc) -> int:
             os.kill(proc.pid, signal.SIGKILL)
 
 
+MIN_CLOUD_PIXELS = 0.005 * 1200 * 800  # each cloud on >= 0.5 % of the 1200 x 800 screenshot
+
+
 def test_page_renders_the_clouds_in_headless_chromium(tmp_path, request):
     pytest.importorskip("viser", reason="viewer extra not installed: pip install 'qreg3d[viewer]'")
     browser = _chromium()
@@ -145,26 +148,37 @@ def test_page_renders_the_clouds_in_headless_chromium(tmp_path, request):
     command = [browser, "--headless=new", "--no-sandbox", "--use-gl=swiftshader", "--enable-unsafe-swiftshader",
                f"--screenshot={shot}", "--window-size=1200,800", "--virtual-time-budget=20000", url]
     try:
-        # The clouds arrive over the websocket after the page loads; on a loaded machine the first screenshot
-        # can come before them (seen once in ~10 runs), so take up to 3 and judge the last.
-        for _ in range(3):
+        # The clouds arrive over the websocket after the page loads; on a loaded machine a screenshot can come
+        # before them (the panel's icons then give a few dozen pixels of similar colours), so take up to 8 and
+        # judge the last.
+        for _ in range(8):
             run = subprocess.run(command, capture_output=True, text=True, timeout=180, env=browser_env)
             assert shot.exists(), f"chromium wrote no screenshot (rc {run.returncode}): {run.stderr[-500:]}"
             count = _colour_pixels(shot)
-            if min(count.values()) > 0:
+            if min(count.values()) > MIN_CLOUD_PIXELS:
                 break
     finally:
         assert _stop(proc) == 0
-    # Both clouds are drawn (flat shading: their exact colours), and they cover a real part of the page,
+    # Both clouds are drawn (flat shading: their colours, see _colour_pixels), and they cover a real part of the page,
     # not a few stray pixels: >= 0.5 % of it each (3DMatch 7-scenes-redkitchen/0-4: ~8 % and ~2 %).
-    assert min(count.values()) > 0.005 * 1200 * 800, (name, count)
+    assert min(count.values()) > MIN_CLOUD_PIXELS, (name, count)
 
 
 def _colour_pixels(png) -> dict:
     from PIL import Image  # matplotlib's dependency, in the test extra
 
-    img = np.asarray(Image.open(png).convert("RGB")).astype(int)
-    return {k: int((np.abs(img - viewer.COLOURS[k]).sum(axis=2) <= 12).sum()) for k in ("target", "source")}
+    # A pixel counts for a cloud when it is the cloud's colour c, possibly blended with the white background:
+    # 255 - pixel = w (255 - c) per channel (within 12 levels) with w >= 0.5.  In some clean-clone CI runs
+    # headless Chromium drew both clouds at w ~ 0.81 (every pixel (255, 162, 49) for the orange (255, 140, 0)),
+    # e.g. with MKL_NUM_THREADS=1 in its environment; exact colours then counted 0 although the clouds were drawn.
+    # Grey, black, white or another colour count nothing.
+    d = 255.0 - np.asarray(Image.open(png).convert("RGB")).astype(float)
+    out = {}
+    for k in ("target", "source"):
+        span = 255.0 - np.asarray(viewer.COLOURS[k], dtype=float)
+        w = d @ span / (span @ span)  # least-squares blend weight of the cloud's colour
+        out[k] = int(((np.abs(d - w[..., None] * span) <= 12).all(axis=-1) & (w >= 0.5) & (w <= 1.05)).sum())
+    return out
 
 
 def test_cli_view_serves_until_stopped(tmp_path):
