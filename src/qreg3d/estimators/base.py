@@ -123,6 +123,37 @@ class Estimate:
                 f"runner_up={self.runner_up}, message={self.message!r})")
 
 
+@dataclass
+class RawScanResult:
+    """What a peer's own raw-scan pipeline (an estimator's ``register_clouds(source, target, voxel, options)``,
+    run by ``qreg3d bench --correspondences raw``) returns: the fields of :class:`~qreg3d.api.RegistrationResult`
+    a scan-to-scan peer has (same names and meanings).
+
+    Attributes:
+        transformation: (4, 4) float64 source -> target.  timings: stage -> seconds (incl. "total").
+        method: the estimator's name.  reliable: the peer's own success flag; ``message`` says why when False.
+        diagnostics: the peer's counts and settings.
+    """
+
+    transformation: np.ndarray
+    timings: dict
+    method: str
+    reliable: bool = True
+    message: str = ""
+    diagnostics: dict = field(default_factory=dict)
+
+
+def raw_scan_points(x, side: str, dtype=np.float64) -> np.ndarray:
+    """(N, 3) contiguous ``dtype`` array of finite points for a peer's raw-scan pipeline; ValueError naming ``side``
+    for a wrong shape, an empty cloud, NaN or inf (qreg3d.checks imports the estimators, so estimators use this)."""
+    x = np.ascontiguousarray(x, dtype=dtype)
+    if x.ndim != 2 or x.shape[1] != 3 or len(x) == 0:
+        raise ValueError(f"{side}: expected a non-empty (N, 3) array of points, got shape {x.shape}")
+    if not np.isfinite(x).all():
+        raise ValueError(f"{side}: contains NaN or infinite coordinates")
+    return x
+
+
 def options_with_defaults(options_cls, **defaults):
     """A subclass of the ``Options`` dataclass ``options_cls`` whose fields ``defaults`` have other default values
     (e.g. one RANSAC class registered as ``ransac-1k`` and ``ransac-50k``: only the iteration cap differs); an
@@ -134,4 +165,4 @@ def options_with_defaults(options_cls, **defaults):
     cls.__doc__ = options_cls.__doc__
     return cls
 
-__all__ = ["Estimate", "Problem", "options_with_defaults", "timed"]
+__all__ = ["Estimate", "Problem", "RawScanResult", "options_with_defaults", "raw_scan_points", "timed"]

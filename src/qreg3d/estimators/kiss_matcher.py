@@ -15,11 +15,11 @@ All poses map source to target: ``x_target = R x_source + t``.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-from .base import Estimate, Problem
+from .base import Estimate, Problem, RawScanResult, raw_scan_points
 
 MIN_VOXEL = 5e-3  # KISSMatcherConfig refuses this voxel and smaller ones ("Too small voxel size")
 
@@ -97,26 +97,10 @@ class KISSMatcherEstimator:
                                             else float(options.voxel_size))
 
 
-@dataclass
-class KISSMatcherResult:
-    """What :func:`kiss_matcher_register_clouds` returns: the fields of
-    :class:`~qreg3d.api.RegistrationResult` that a scan-to-scan peer has (same names and meanings).
-
-    Attributes:
-        transformation: (4, 4) float64 source -> target.  timings: stage -> seconds (KISS-Matcher's own
-            stage clocks, plus "total" measured around the call).  reliable: KISS-Matcher's ``valid`` flag;
-            ``message`` says why when False.  diagnostics: match / inlier counts, voxel size.
-    """
-
-    transformation: np.ndarray
-    timings: dict
-    method: str = "kiss-matcher"
-    reliable: bool = True
-    message: str = ""
-    diagnostics: dict = field(default_factory=dict)
+KISSMatcherResult = RawScanResult  # the name of earlier releases
 
 
-def kiss_matcher_register_clouds(source, target, voxel_size: float) -> KISSMatcherResult:
+def kiss_matcher_register_clouds(source, target, voxel_size: float) -> RawScanResult:
     """Raw scans in, pose out, all inside KISS-Matcher: ``KISSMatcher(KISSMatcherConfig(voxel_size))
     .estimate(source, target)`` (voxel grid at ``voxel_size``, FasterPFH, matching, ROBIN, GNC-TLS).
 
@@ -125,14 +109,7 @@ def kiss_matcher_register_clouds(source, target, voxel_size: float) -> KISSMatch
         voxel_size: KISS-Matcher's resolution (``KISSMatcherConfig``'s default is 0.3 m), > 5 mm.
     """
     start = time.perf_counter()
-    clouds = []
-    for x, side in ((source, "source"), (target, "target")):
-        x = np.ascontiguousarray(x, dtype=np.float32)
-        if x.ndim != 2 or x.shape[1] != 3 or len(x) == 0:
-            raise ValueError(f"{side}: expected a non-empty (N, 3) array of points, got shape {x.shape}")
-        if not np.isfinite(x).all():
-            raise ValueError(f"{side}: contains NaN or infinite coordinates")
-        clouds.append(x)
+    clouds = [raw_scan_points(x, side, np.float32) for x, side in ((source, "source"), (target, "target"))]
     matcher = _matcher(float(voxel_size))
     solution = matcher.estimate(*clouds)
     T = np.eye(4)
@@ -142,7 +119,8 @@ def kiss_matcher_register_clouds(source, target, voxel_size: float) -> KISSMatch
                "solver": matcher.get_solver_time(), "total": time.perf_counter() - start}
     diagnostics, message = _diagnostics(matcher, solution, voxel_size)
     diagnostics["num_matches"] = len(matcher.get_initial_correspondences())
-    return KISSMatcherResult(T, timings, reliable=bool(solution.valid), message=message, diagnostics=diagnostics)
+    return RawScanResult(T, timings, "kiss-matcher", reliable=bool(solution.valid), message=message,
+                         diagnostics=diagnostics)
 
 __all__ = ["KISSMatcherEstimator", "KISSMatcherOptions", "KISSMatcherResult", "MIN_VOXEL",
            "kiss_matcher_register_clouds"]

@@ -22,12 +22,12 @@ All poses map source to target: ``x_target = R x_source + t``.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-from .base import Estimate, Problem
-from .open3d_ransac import EDGE_LENGTH_RATIO, open3d_ransac_pose
+from .base import Estimate, Problem, RawScanResult, raw_scan_points
+from .open3d_ransac import EDGE_LENGTH_RATIO, open3d_ransac_estimate
 
 # The tutorial's multiples of the voxel: normal radius, FPFH radius, RANSAC distance threshold.
 NORMAL_RADIUS_VOXELS, FEATURE_RADIUS_VOXELS, THRESHOLD_VOXELS = 2.0, 5.0, 1.5
@@ -52,24 +52,7 @@ class Open3DFeatureRANSACOptions:
     seed: int = 0
 
 
-@dataclass
-class Open3DFeatureRANSACResult:
-    """What :meth:`Open3DFeatureRANSAC.register_clouds` returns: the fields of
-    :class:`~qreg3d.api.RegistrationResult` a scan-to-scan peer has (same names and meanings).
-
-    Attributes:
-        transformation: (4, 4) float64 source -> target.  timings: stage -> seconds ("features": downsampling,
-            normals and FPFH of both clouds; "ransac"; "total").  reliable: Open3D found a pose that passed its
-            checkers (fitness > 0; Open3D has no confidence measure); ``message`` says why when False.
-        diagnostics: Open3D's fitness and inlier RMSE, its inlier count, the downsampled sizes, the voxel.
-    """
-
-    transformation: np.ndarray
-    timings: dict
-    method: str = "open3d-feature-ransac"
-    reliable: bool = True
-    message: str = ""
-    diagnostics: dict = field(default_factory=dict)
+Open3DFeatureRANSACResult = RawScanResult  # register_clouds' result type, shared with kiss-matcher
 
 
 def _open3d():
@@ -91,20 +74,16 @@ def _preprocess(o3d, points: np.ndarray, voxel: float):
     return down, feature
 
 
-def _points(x, side: str) -> np.ndarray:
-    """(N, 3) float64 finite points (qreg3d.checks imports the estimators, so its as_points cannot be used here)."""
-    x = np.ascontiguousarray(x, dtype=np.float64)
-    if x.ndim != 2 or x.shape[1] != 3 or len(x) == 0:
-        raise ValueError(f"{side}: expected a non-empty (N, 3) array of points, got shape {x.shape}")
-    if not np.isfinite(x).all():
-        raise ValueError(f"{side}: contains NaN or infinite coordinates")
-    return x
-
-
 def open3d_feature_ransac(source, target, voxel_size: float,
-                          options: Open3DFeatureRANSACOptions | None = None) -> Open3DFeatureRANSACResult:
+                          options: Open3DFeatureRANSACOptions | None = None) -> RawScanResult:
     """Raw scans source (N, 3) -> target (M, 3) (array-likes, float64) registered by the tutorial's recipe at
-    ``voxel_size`` (> 0, units of the clouds): see the module docstring."""
+    ``voxel_size`` (> 0, units of the clouds): see the module docstring.
+
+    Returns: :class:`~qreg3d.estimators.base.RawScanResult`; timings "features" (downsampling, normals and FPFH of
+    both clouds), "ransac", "total"; ``reliable``: Open3D found a pose that passed its checkers (fitness > 0; it
+    has no confidence measure); diagnostics: Open3D's fitness, inlier RMSE and inlier count, the downsampled sizes,
+    the voxel, the threshold, ``mutual_filter``.
+    """
     options = options or Open3DFeatureRANSACOptions()
     if not (isinstance(voxel_size, (int, float)) and np.isfinite(voxel_size) and voxel_size > 0):
         raise ValueError(f"voxel_size must be a positive number, got {voxel_size!r}")
@@ -112,7 +91,7 @@ def open3d_feature_ransac(source, target, voxel_size: float,
         raise ValueError(f"iterations must be >= 1, got {options.iterations}")
     if not 0 < float(options.confidence) < 1:
         raise ValueError(f"confidence must be in (0, 1), got {options.confidence}")
-    source, target = _points(source, "source"), _points(target, "target")
+    source, target = raw_scan_points(source, "source"), raw_scan_points(target, "target")
     o3d = _open3d()
     reg = o3d.pipelines.registration
     start = time.perf_counter()
@@ -136,9 +115,10 @@ def open3d_feature_ransac(source, target, voxel_size: float,
                    "open3d_inliers": len(res.correspondence_set), "num_source_points": len(src.points),
                    "num_target_points": len(tgt.points), "voxel_size": float(voxel_size),
                    "threshold": threshold, "mutual_filter": bool(options.mutual_filter)}
-    return Open3DFeatureRANSACResult(
+    return RawScanResult(
         np.array(res.transformation, dtype=np.float64),
-        {"features": t_features, "ransac": total - t_features, "total": total}, reliable=bool(reliable),
+        {"features": t_features, "ransac": total - t_features, "total": total}, "open3d-feature-ransac",
+        reliable=bool(reliable),
         message="" if reliable else "Open3D's RANSAC found no pose that passed its checkers",
         diagnostics=diagnostics)
 
@@ -156,16 +136,11 @@ class Open3DFeatureRANSAC:
     def estimate(self, problem: Problem, options: Open3DFeatureRANSACOptions) -> Estimate:
         """Given matches p -> q: the RANSAC that ``registration_ransac_based_on_feature_matching`` runs after its
         matching (the correspondence twin, same checkers and criteria), inlier distance ``problem.threshold``."""
-        t0 = time.perf_counter()
-        T, res = open3d_ransac_pose(problem.p, problem.q, problem.threshold, options.iterations,
-                                    options.confidence, problem.seed, self.name)
-        timings = {"open3d_ransac": time.perf_counter() - t0}
-        diagnostics = {"open3d_fitness": float(res.fitness), "open3d_inlier_rmse": float(res.inlier_rmse),
-                       "given_correspondences": True}
-        return Estimate(T[:3, :3], T[:3, 3], int(options.iterations), timings, diagnostics)
+        return open3d_ransac_estimate(problem, options.iterations, options.confidence, self.name,
+                                      given_correspondences=True)
 
     def register_clouds(self, source, target, voxel_size: float,
-                        options: Open3DFeatureRANSACOptions) -> Open3DFeatureRANSACResult:
+                        options: Open3DFeatureRANSACOptions) -> RawScanResult:
         """Raw scans -> pose (``qreg3d bench --correspondences raw``): :func:`open3d_feature_ransac`."""
         return open3d_feature_ransac(source, target, voxel_size, options)
 

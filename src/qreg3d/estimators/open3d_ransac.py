@@ -75,11 +75,18 @@ class Open3DRANSAC:
         self.Options = options_with_defaults(Open3DRANSACOptions, iterations=default_iterations)  # this variant's cap
 
     def estimate(self, problem: Problem, options: Open3DRANSACOptions) -> Estimate:
-        t0 = time.perf_counter()
-        T, res = open3d_ransac_pose(problem.p, problem.q, problem.threshold, options.iterations,
-                                    options.confidence, problem.seed, self.name)
-        timings = {"open3d_ransac": time.perf_counter() - t0}
-        diagnostics = {"open3d_fitness": float(res.fitness), "open3d_inlier_rmse": float(res.inlier_rmse)}
-        return Estimate(T[:3, :3], T[:3, 3], int(options.iterations), timings, diagnostics)
+        return open3d_ransac_estimate(problem, options.iterations, options.confidence, self.name)
 
-__all__ = ["EDGE_LENGTH_RATIO", "Open3DRANSAC", "Open3DRANSACOptions", "open3d_ransac_pose"]
+
+def open3d_ransac_estimate(problem: Problem, iterations: int, confidence: float, name: str, **diagnostics) -> Estimate:
+    """:func:`open3d_ransac_pose` on a Problem's matches p -> q at ``problem.threshold`` and ``problem.seed`` ->
+    Estimate (``num_hypotheses``: the iteration cap; ``diagnostics``: Open3D's fitness and inlier RMSE, plus any
+    given)."""
+    t0 = time.perf_counter()
+    T, res = open3d_ransac_pose(problem.p, problem.q, problem.threshold, iterations, confidence, problem.seed, name)
+    timings = {"open3d_ransac": time.perf_counter() - t0}
+    diagnostics = {"open3d_fitness": float(res.fitness), "open3d_inlier_rmse": float(res.inlier_rmse), **diagnostics}
+    return Estimate(T[:3, :3], T[:3, 3], int(iterations), timings, diagnostics)
+
+__all__ = ["EDGE_LENGTH_RATIO", "Open3DRANSAC", "Open3DRANSACOptions", "open3d_ransac_estimate",
+           "open3d_ransac_pose"]
