@@ -146,3 +146,22 @@ def test_off_adds_no_hypotheses(room):
     pair, corr = room
     res = qreg3d.register(pair.source, pair.target, corr, method="qreg")
     assert "two_point_hypotheses" not in res.diagnostics and res.num_hypotheses == 4 * res.diagnostics["num_valid"]
+
+
+def test_bad_pairs_and_two_point_options_name_the_problem():
+    rng = np.random.default_rng(0)
+    p, n = rng.normal(size=(10, 3)), rng.normal(size=(10, 3))
+    with pytest.raises(ValueError, match=r"indices must lie in \[0, 10\)"):
+        hypotheses_from_oriented_pairs(p, p, n, n, np.array([[0, 20]]))
+    with pytest.raises(ValueError, match=r"indices must lie in \[0, 10\)"):
+        hypotheses_from_oriented_pairs(p, p, n, n, np.array([[-1, 2]]))
+    with pytest.raises(ValueError, match="integer correspondence indices"):
+        hypotheses_from_oriented_pairs(p, p, n, n, np.array([[0.5, 1.0]]))
+    x = rng.normal(size=(200, 3))
+    c = np.c_[np.arange(50), np.arange(50)]
+    for opt, what in ((dict(two_point_anchors=-1), "two_point_anchors must be an integer >= 0"),
+                      (dict(two_point_anchors=1.5), "two_point_anchors must be an integer >= 0"),
+                      (dict(two_point_neighbours=-3), "two_point_neighbours must be an integer >= 0"),
+                      (dict(two_point_below=float("nan")), "two_point_below must be a number >= 0")):
+        with pytest.raises(ValueError, match=what):
+            qreg3d.register(x, x, c, method="qreg", **opt)

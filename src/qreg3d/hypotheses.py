@@ -90,6 +90,11 @@ def _pair_arrays(p, q, normals_p, normals_q, pairs):
                          f"{tuple(normals_p.shape)}, {tuple(normals_q.shape)}")
     if pairs.ndim != 2 or pairs.shape[-1] != 2:
         raise ValueError(f"pairs must be (P, 2) correspondence indices, got shape {tuple(pairs.shape)}")
+    if not xp.isdtype(pairs.dtype, "integral"):
+        raise ValueError(f"pairs must be integer correspondence indices, got dtype {pairs.dtype}")
+    if pairs.shape[0] and (int(xp.min(pairs)) < 0 or int(xp.max(pairs)) >= p.shape[0]):
+        raise ValueError(f"pairs: indices must lie in [0, {p.shape[0]}) (K = {p.shape[0]} correspondences), got "
+                         f"{int(xp.min(pairs))} .. {int(xp.max(pairs))}")
     i, j = pairs[:, 0], pairs[:, 1]
     take = lambda a, k: xp.take(a, k, axis=0)  # noqa: E731
     return xp, i, j, take(p, i), take(p, j), take(q, i), take(q, j), take(normals_p, i), take(normals_p, j), \

@@ -131,6 +131,13 @@ class QReg:
             raise ValueError(f"scoring must be 'sequential' or 'exhaustive', got {options.scoring!r}")
         if options.two_point not in TWO_POINT_MODES:
             raise ValueError(f"two_point must be one of {', '.join(TWO_POINT_MODES)}, got {options.two_point!r}")
+        for name in ("two_point_anchors", "two_point_neighbours"):
+            value = getattr(options, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+                raise ValueError(f"{name} must be an integer >= 0, got {value!r}")
+        below = options.two_point_below
+        if isinstance(below, bool) or not isinstance(below, (int, float, np.number)) or not below >= 0:
+            raise ValueError(f"two_point_below must be a number >= 0 (inf: always), got {below!r}")
         timings = {}
         with timed(timings, "surfaces"):  # section 3.1: a local frame at both ends of every match
             fr = correspondence_frames(problem, options.signs, self.frames)
