@@ -4,6 +4,7 @@ imports the other back."""
 from __future__ import annotations
 
 import numpy as np
+from scipy import sparse
 from scipy.spatial import cKDTree
 
 from .checks import as_points
@@ -34,11 +35,29 @@ def orient_normals_by_curvature(points: np.ndarray, normals: np.ndarray, radius:
         raise ValueError(f"points and normals must both be (N, 3) with N >= 1, got {points.shape} and {normals.shape}")
     if not (np.isfinite(radius) and radius > 0):
         raise ValueError(f"radius must be a positive number, got {radius!r}")
-    d, idx = cKDTree(points).query(points, k=min(max_neighbours, len(points)), distance_upper_bound=radius,
-                                   workers=-1)
-    found = np.isfinite(d)
-    offsets = np.where(found[..., None], points[np.minimum(idx, len(points) - 1)] - points[:, None], 0.0)
-    side = np.einsum("ij,ij->i", offsets.sum(1), normals)
+    n = len(points)
+    tree = cKDTree(points)
+    # sum_j (p_j - p_i) = S_i - c_i p_i, S_i the sum of p_i's c_i neighbours (itself included), without the
+    # (N, k, 3) offsets array (the same signs on every shared cloud, 6-11x faster at 3 voxels:
+    # docs/speed-frontend.md).  Rows with at most ``max_neighbours`` neighbours get S_i from the pairs closer than
+    # the radius (strictly, as the query's distance_upper_bound); only rows beyond the cap need the k-NN query.
+    pairs = tree.query_pairs(np.nextafter(radius, 0), output_type="ndarray")
+    if 2 * len(pairs) < n * max_neighbours / 2:
+        i, j = pairs[:, 0], pairs[:, 1]
+        count = 1 + np.bincount(i, minlength=n) + np.bincount(j, minlength=n)
+        sums = points + np.stack([np.bincount(i, weights=points[j, c], minlength=n)
+                                  + np.bincount(j, weights=points[i, c], minlength=n) for c in range(3)], axis=1)
+        capped = np.flatnonzero(count > max_neighbours)
+    else:  # dense (e.g. the learned inputs' 6 voxels): most rows reach the cap, query them all
+        count, sums, capped = np.zeros(n, np.int64), np.zeros((n, 3)), np.arange(n)
+    if len(capped):
+        _, idx = tree.query(points[capped], k=min(max_neighbours, n), distance_upper_bound=radius, workers=-1)
+        found = idx.reshape(len(capped), -1) < n
+        count[capped] = found.sum(1)
+        rows = sparse.csr_matrix((np.ones(int(count[capped].sum())), idx.reshape(len(capped), -1)[found],
+                                  np.r_[0, np.cumsum(count[capped])]), shape=(len(capped), n))
+        sums[capped] = rows @ points
+    side = np.einsum("ij,ij->i", sums - count[:, None] * points, normals)
     return normals * np.where(side < 0, -1.0, 1.0)[:, None]
 
 

@@ -45,9 +45,10 @@ def _ckdtree_sqdist(u: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 
 _CANDIDATES = 8  # float32 candidates per query, certified exactly in float64
-# faiss only from 10k x 5k pairs on: below (3DMatch at 5 cm, ~5k x 5k) the exactness check eats its gain and
-# cKDTree is as fast; KITTI at 0.3 m (10k x 10k after the cap) matches ~10x faster (docs/speed-frontend.md).
-_FAISS_MIN_PAIRS = 50_000_000
+# faiss from 1e7 query-data pairs on (3DMatch at 5 cm is ~5k x 5k = 2.6e7): on the 19 shared pairs' oriented FPFH
+# 40 ms per direction against cKDTree's 51, the same answers on 38 of 38 (docs/speed-frontend.md); below it the
+# exactness check eats faiss' gain.
+_FAISS_MIN_PAIRS = 10_000_000
 _F32_REL_ERROR = 1e-4  # bound on faiss' float32 |a|^2 + |b|^2 - 2ab error, relative to |a|^2 + max|b|^2 (~20x margin)
 
 
@@ -59,7 +60,7 @@ def nearest_neighbours(queries: np.ndarray, data: np.ndarray):
     8 closest candidates, their float64 distances are recomputed the way ``cKDTree`` sums them and the
     smallest wins; a query whose float32 candidates cannot certify the winner (the 8th is within the float32
     error bound of the 1st, or two candidates tie exactly, e.g. the all-zero FPFH of isolated points) is
-    answered by ``cKDTree`` itself.  Without faiss (``pip install 'qreg3d[fast]'``), or below 5e7 query-data
+    answered by ``cKDTree`` itself.  Without faiss (``pip install 'qreg3d[fast]'``), or below 1e7 query-data
     pairs (where ``cKDTree`` is as fast): ``cKDTree`` for all.
     Returns (dist (N,) float64, idx (N,) int64).
     """

@@ -24,15 +24,19 @@ def voxel_downsample(points: np.ndarray, voxel_size: float) -> np.ndarray:
         raise ValueError("voxel_downsample: points contain NaN or inf")
     if len(points) == 0:
         return points.reshape(0, 3)
-    key = np.floor(points / voxel_size).astype(np.int64)
-    key -= key.min(axis=0)
-    dims = key.max(axis=0) + 1
+    # (3, N) keys: min / max along the contiguous axis are ~10x faster than over axis 0 of (N, 3)
+    key = np.floor(np.ascontiguousarray(points.T) / voxel_size).astype(np.int64)
+    key -= key.min(axis=1)[:, None]
+    dims = key.max(axis=1) + 1
     if np.prod(dims.astype(np.float64)) < 2**62:  # one int64 per voxel: 1-D unique is ~10x faster
-        key = np.ravel_multi_index(key.T, dims)
+        key = np.ravel_multi_index(key, dims)
+    else:
+        key = key.T
     _, inverse, counts = np.unique(key, axis=0 if key.ndim == 2 else None, return_inverse=True,
                                    return_counts=True)
     inverse = inverse.reshape(-1)
-    sums = np.stack([np.bincount(inverse, weights=points[:, i], minlength=len(counts)) for i in range(3)], axis=1)
+    sums = np.stack([np.bincount(inverse, weights=x, minlength=len(counts)) for x in np.ascontiguousarray(points.T)],
+                    axis=1)
     return sums / counts[:, None]
 
 
