@@ -133,9 +133,9 @@ def match_features(fa: np.ndarray, fb: np.ndarray, *, mutual: bool = True, ratio
     d_ab, j = nearest_neighbours(fa, fb)
     rows = np.arange(len(fa))
     keep = np.ones(len(fa), dtype=bool)
-    if mutual:
-        _, i_back = nearest_neighbours(fb, fa)
-        keep &= i_back[j] == rows
+    if mutual:  # the way back only from the b's that are some a's nearest (often ~half of b: half the queries)
+        hit, where = np.unique(j, return_inverse=True)
+        keep &= nearest_neighbours(fb[hit], fa)[1][where.reshape(-1)] == rows
     if ratio is not None and len(fb) >= 2:
         d2 = cKDTree(np.asarray(fb, dtype=np.float64)).query(np.asarray(fa, dtype=np.float64), k=2, workers=-1)[0]
         keep &= d2[:, 0] < ratio * d2[:, 1]
