@@ -264,7 +264,7 @@ def main():
     rss = {int(r[0]): float(r[8]) for r in rows if r[1] == "new"}
 
     # 5. raw scans -> pose
-    raw = raw_scans(args.pairs)
+    raw = raw_scans(args.pairs, args.repeat)
 
     # 6. the issue's targets, from the numbers above
     print("\n## Against the targets of issue 9 (this run)\n")
@@ -291,36 +291,50 @@ def main():
     print(table(["target", "wanted", "measured"], out))
 
 
-def raw_scans(limit):
+def raw_scans(limit, repeat: int = 1):
     """Section 5: ``register_clouds`` and KISS-Matcher's ``estimate`` on the same raw scans and voxel (the bench's
     ``--correspondences raw``, methods interleaved pair by pair, as benchmarks/peers.py), and the learned front end
-    (``features="learned"``) on the 3DMatch pairs.  Prints the table; returns the ratios for section 6."""
+    (``features="learned"``) on the 3DMatch pairs.  The bench runs ``repeat`` times; each method's time per pair is
+    its fastest (registration recall from the first run: every method here is deterministic).  Prints the table;
+    returns the ratios for section 6."""
     import qreg3d
     from _common import require_data
     from qreg3d.bench import DEFAULT_PROTOCOL, BenchConfig, _loader, benchmark
     from qreg3d.metrics import PROTOCOLS
 
-    print("\n## Raw scans -> pose (bench --correspondences raw, the clouds as stored, methods interleaved per pair)\n")
+    print(f"\n## Raw scans -> pose (bench --correspondences raw, the clouds as stored, methods interleaved per pair, "
+          f"fastest of {repeat})\n")
     rows, ratios, learned = [], {}, None
     for label, dataset, folder, voxel in RAW:
         root = str(require_data(folder))
-        with tempfile.TemporaryDirectory() as out:
-            cfg = BenchConfig(dataset=dataset, root=root, methods=["qreg", "kiss-matcher"], correspondences="raw",
-                              voxel_size=0, feature_voxel=voxel, limit=limit, pictures=0, out=out)
-            res = benchmark(cfg, echo=False)
-        s = res.summaries
+        fastest, rr = {}, {}
+        for _ in range(repeat):
+            with tempfile.TemporaryDirectory() as out:
+                cfg = BenchConfig(dataset=dataset, root=root, methods=["qreg", "kiss-matcher"],
+                                  correspondences="raw", voxel_size=0, feature_voxel=voxel, limit=limit, pictures=0,
+                                  out=out)
+                res = benchmark(cfg, echo=False)
+            for m in ("qreg", "kiss-matcher"):
+                rr.setdefault(m, (res.summaries[m]["rr"], res.summaries[m]["n_pairs"]))
+                times = [r["time"] for r in res.records[m]]
+                fastest[m] = times if m not in fastest else list(map(min, fastest[m], times))
+        med = {m: float(np.median(fastest[m])) for m in fastest}
         for m in ("qreg", "kiss-matcher"):
-            rows.append([label, m, s[m]["n_pairs"], f"{s[m]['rr']:.1f}", f"{1000 * s[m]['median_time']:.0f}"])
-        ratios[label] = (s["qreg"]["median_time"], s["kiss-matcher"]["median_time"], s["qreg"]["rr"],
-                         s["kiss-matcher"]["rr"])
+            rows.append([label, m, rr[m][1], f"{rr[m][0]:.1f}", f"{1000 * med[m]:.0f}"])
+        ratios[label] = (med["qreg"], med["kiss-matcher"], rr["qreg"][0], rr["kiss-matcher"][0])
         if dataset == "3dmatch-all":
-            times, ok = [], []
-            for pr in _loader(dataset)(root, voxel_size=0, limit=limit):
-                t0 = time.perf_counter()
-                r = qreg3d.register_clouds(pr.source, pr.target, voxel_size=voxel, features="learned",
-                                           inlier_threshold=THRESHOLD)
-                times.append(time.perf_counter() - t0)
-                ok.append(bool(PROTOCOLS[DEFAULT_PROTOCOL[dataset]](r.transformation, pr)["success"]))
+            times, ok = None, []
+            pairs = _loader(dataset)(root, voxel_size=0, limit=limit)
+            for _ in range(repeat):
+                run = []
+                for pr in pairs:
+                    t0 = time.perf_counter()
+                    r = qreg3d.register_clouds(pr.source, pr.target, voxel_size=voxel, features="learned",
+                                               inlier_threshold=THRESHOLD)
+                    run.append(time.perf_counter() - t0)
+                    if times is None:
+                        ok.append(bool(PROTOCOLS[DEFAULT_PROTOCOL[dataset]](r.transformation, pr)["success"]))
+                times = run if times is None else list(map(min, times, run))
             learned = float(np.median(times))
             rows.append([label, "qreg, features=learned", len(times), f"{100 * np.mean(ok):.1f}",
                          f"{1000 * learned:.0f}"])

@@ -190,7 +190,7 @@ def register_clouds(source, target, *, voxel_size: float, method: str = "qreg", 
         source (N, 3), target (M, 3): raw clouds (numpy, torch or open3d).  voxel_size: feature voxel, > 0.
         features: "fpfh" (Open3D) or "learned" (the committed learned matcher, torch).
         mutual, checkpoint, max_keypoints, orient_voxels: as for :func:`~qreg3d.features.match_clouds` (FPFH
-            keypoints per cloud at most, default ``MAX_KEYPOINTS`` = 10 000, None: all; FPFH normals oriented by
+            keypoints per cloud at most, default ``MAX_KEYPOINTS`` = 5000, None: all; FPFH normals oriented by
             curvature within ``ORIENT_VOXELS`` = 3 voxels, None: Open3D's signs).
         method, **kwargs: as for :func:`register` (``scores``: the FPFH match confidences; none for the
         learned matcher, whose confidences only pick its matches).
