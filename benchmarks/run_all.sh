@@ -18,6 +18,9 @@ python real_pairs.py --ratios "" --methods "$ALL;open3d-ransac-50k;open3d-ransac
 python real_pairs.py --ratios 0.05,0.01 --no-fpfh --methods "$ALL;open3d-ransac-50k;open3d-ransac-1k" \
   > results_estimators_gt.md
 python speed.py > results_speed.md
+# the raw-scan front end (docs/speed-frontend.md): the FPFH keypoint cap, the curvature orientation
+python keypoint_cap.py --caps 20000,10000,7000,5000,3500 > results_keypoint_cap.md
+python orientation_speed.py > results_orientation_speed.md
 python neighbour_ties.py > results_neighbour_ties.md
 # quality (issue 12, docs/quality.md): the two-point and anchored LO steps, the FPFH front end
 (echo '<!-- python benchmarks/real_pairs.py --methods "qreg;qreg:two_point=off;qreg:two_point=off,lo_anchored=0" --ratios 0.05,0.02,0.01,0.005,0.003,0.002 --stages   (issue 12, docs/quality.md; 2-core machine shared with other jobs: times are noisy, compare rows of one setting) -->'; echo
