@@ -73,3 +73,19 @@ def test_as_points_names_the_first_bad_row():
     with pytest.raises(ValueError, match=r"cloud: 2 point\(s\) contain NaN or inf \(first at row 7\)"):
         as_points(x, "cloud")
     assert as_points(np.ones((4, 3), dtype=np.float32), "cloud").dtype == np.float64
+
+
+def test_orientation_never_lists_the_pairs_of_a_dense_cloud(monkeypatch):
+    # a radius spanning the whole cloud: N^2 / 2 pairs; the sample sends it to the capped k-NN path instead
+    from scipy.spatial import cKDTree
+
+    import qreg3d.descriptors as descriptors
+
+    class NoPairs(cKDTree):
+        def query_pairs(self, *args, **kwargs):
+            raise AssertionError("query_pairs called on a dense cloud")
+
+    monkeypatch.setattr(descriptors, "cKDTree", NoPairs)
+    points, normals = _bumpy_surface(1500, seed=5)
+    got = orient_normals_by_curvature(points, normals, 10.0, max_neighbours=64)
+    np.testing.assert_array_equal(got, _brute_orientation(points, normals, 10.0, 64))

@@ -38,11 +38,14 @@ def orient_normals_by_curvature(points: np.ndarray, normals: np.ndarray, radius:
     n = len(points)
     tree = cKDTree(points)
     # sum_j (p_j - p_i) = S_i - c_i p_i, S_i the sum of p_i's c_i neighbours (itself included), without the
-    # (N, k, 3) offsets array (the same signs on every shared cloud, 6-11x faster at 3 voxels:
-    # docs/speed-frontend.md).  Rows with at most ``max_neighbours`` neighbours get S_i from the pairs closer than
-    # the radius (strictly, as the query's distance_upper_bound); only rows beyond the cap need the k-NN query.
-    pairs = tree.query_pairs(np.nextafter(radius, 0), output_type="ndarray")
-    if 2 * len(pairs) < n * max_neighbours / 2:
+    # (N, k, 3) offsets array (the same signs on every shared cloud, 5-10x faster at 3 voxels:
+    # benchmarks/orientation_speed.py).  Where most rows stay below ``max_neighbours`` (judged on 512 strided
+    # points, which also keeps the pair list from growing with a large radius: it is never built where the rows
+    # are dense), S_i comes from the pairs closer than the radius (strictly, as the query's distance_upper_bound);
+    # rows beyond the cap, or all rows of a dense cloud, from the k-NN query as one sparse product.
+    sample = points[np.linspace(0, n - 1, min(n, 512)).astype(np.int64)]
+    if tree.query_ball_point(sample, radius, return_length=True).mean() - 1 < max_neighbours / 2:
+        pairs = tree.query_pairs(np.nextafter(radius, 0), output_type="ndarray")
         i, j = pairs[:, 0], pairs[:, 1]
         count = 1 + np.bincount(i, minlength=n) + np.bincount(j, minlength=n)
         sums = points + np.stack([np.bincount(i, weights=points[j, c], minlength=n)
