@@ -295,7 +295,8 @@ def raw_scans(limit, repeat: int = 1):
     """Section 5: ``register_clouds`` and KISS-Matcher's ``estimate`` on the same raw scans and voxel (the bench's
     ``--correspondences raw``, methods interleaved pair by pair, as benchmarks/peers.py), and the learned front end
     (``features="learned"``) on the 3DMatch pairs.  The bench runs ``repeat`` times; each method's time per pair is
-    its fastest (registration recall from the first run: every method here is deterministic).  Prints the table;
+    its fastest (registration recall from the first run: qreg is deterministic; KISS-Matcher's raw pipeline is not
+    bit-reproducible, docs/peers.md, so its RR may move by a pair between runs).  Prints the table;
     returns the ratios for section 6."""
     import qreg3d
     from _common import require_data
