@@ -3,12 +3,14 @@ per cap on the shared LiDAR scans, each also moved by random rigid motions (the 
 voxel-key order, so a moved cloud gets another subset: the motions test the cap's luck as well as its size), and
 on the 3DMatch fragments for the caps that reach them.
 
-    python benchmarks/keypoint_cap.py [--caps 10000,7000,5000,3500] [--motions 6]
+    python benchmarks/keypoint_cap.py [--caps 10000,7000,5000,3500] [--motions 6] [--rooms 6]
 
 LiDAR: the 3 KITTI pairs (0.3 m voxel) and the fast_gicp outdoor pair (0.3 m), source moved by ``--motions``
 rigid motions (the first: none; the others: a uniform random rotation and up to 10 m, seeded), success by the
 paper's KITTI rule (RRE < 5 deg, RTE < 2 m) and the stricter PointDSC one (RTE < 0.6 m).  3DMatch: the 19 shared
 pairs as stored at 5 cm, success by the benchmark's RMSE < 0.2 m, only for caps below the largest cloud's count.
+Synthetic rooms: the first ``--rooms`` pairs of ``synthetic-indoor`` (~25k points, the bench's FPFH voxel of 2 x the
+median spacing, ~4 cm: ~11k centroids per cloud), with ``qreg`` and with ``q`` (no local optimisation), RMSE < 0.2 m.
 Times: the whole ``register_clouds`` call, median over cases (the CPU is shared: compare within one run).
 """
 from __future__ import annotations
@@ -21,11 +23,12 @@ from _common import markdown_table, require_data
 from scipy.spatial.transform import Rotation
 
 import qreg3d
+from qreg3d.data import DATASETS
 from qreg3d.data.io import read_points, read_transform
 from qreg3d.data.kitti import load_kitti
 from qreg3d.data.threedmatch import load_fragment_pairs
 from qreg3d.metrics import PROTOCOLS
-from qreg3d.preprocess import voxel_downsample
+from qreg3d.preprocess import median_spacing, voxel_downsample
 
 
 def lidar_cases(motions: int):
@@ -55,11 +58,13 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--caps", default="10000,7000,5000,3500")
     ap.add_argument("--motions", type=int, default=6)
+    ap.add_argument("--rooms", type=int, default=6)
     args = ap.parse_args()
     caps = [int(c) for c in args.caps.split(",")]
     cases = lidar_cases(args.motions)
     frag = load_fragment_pairs(require_data("3dmatch"), voxel_size=None)
     largest = max(len(voxel_downsample(x, 0.05)) for p in frag for x in (p.source, p.target))
+    rooms = DATASETS["synthetic-indoor"](None, limit=args.rooms)
     qreg3d.register_clouds(cases[0][1], cases[0][2], voxel_size=0.3)  # warm-up (imports, Open3D, faiss)
     rows = []
     for cap in caps:
@@ -91,6 +96,18 @@ def main():
                 matches.append(r.diagnostics["num_matches"])
             rows.append(["3DMatch fragments as stored (5 cm)", cap, len(frag), f"{100 * np.mean(ok):.1f}", "-",
                          "-", "-", int(np.median(matches)), f"{1000 * np.median(times):.0f}", "-"])
+        for method in ("qreg", "q"):
+            ok, times, matches = [], [], []
+            for p in rooms:
+                t0 = time.perf_counter()
+                r = qreg3d.register_clouds(p.source, p.target, voxel_size=2 * median_spacing(p.source),
+                                           method=method, max_keypoints=cap)
+                times.append(time.perf_counter() - t0)
+                ok.append(bool(PROTOCOLS["3dmatch-rmse"](r.transformation, p)["success"]))
+                matches.append(r.diagnostics["num_matches"])
+            failed = [p.name for p, o in zip(rooms, ok) if not o]
+            rows.append([f"synthetic rooms, {method}", cap, len(rooms), f"{100 * np.mean(ok):.1f}", "-", "-", "-",
+                         int(np.median(matches)), f"{1000 * np.median(times):.0f}", ", ".join(failed) or "-"])
     print(f"Largest 3DMatch cloud at 5 cm: {largest} voxel centroids (caps at or above it leave 3DMatch unchanged)\n")
     print(markdown_table(["input", "max_keypoints", "cases", "RR % (5 deg, 2 m)", "RR % (5 deg, 0.6 m)",
                           "median RRE deg", "median RTE cm", "median matches", "median ms", "failed"], rows))

@@ -133,16 +133,18 @@ def test_real_pairs_dataset_matches_the_real_pairs_rules(tmp_path, shared_data):
 
 
 def test_raw_mode_runs_each_methods_whole_pipeline(tmp_path, capsys):
-    """--correspondences raw: q through register_clouds (FPFH front end), KISS-Matcher through its own end-to-end
-    estimate; the same record format, no inlier ratio (there are no common matches to measure it on)."""
+    """--correspondences raw: qreg through register_clouds (FPFH front end), KISS-Matcher through its own end-to-end
+    estimate; the same record format, no inlier ratio (there are no common matches to measure it on).  qreg, the
+    default method: q (no local optimisation) misses this room at the 5000-keypoint cap (RMSE 0.32 m; it registers
+    5 of the 6 first rooms at that cap, qreg 6 of 6: benchmarks/results_keypoint_cap.md)."""
     pytest.importorskip("open3d", reason="FPFH needs the open3d extra")
     pytest.importorskip("kiss_matcher", reason="kiss-matcher extra not installed: pip install 'qreg3d[kiss]'")
     from qreg3d.cli import main
 
-    cfg = config(tmp_path, dataset="synthetic-indoor", correspondences="raw", methods=["q", "kiss-matcher"], limit=1,
-                 pictures=0)
+    cfg = config(tmp_path, dataset="synthetic-indoor", correspondences="raw", methods=["qreg", "kiss-matcher"],
+                 limit=1, pictures=0)
     res = benchmark(cfg, echo=False)
-    q, kiss = res.records["q"][0], res.records["kiss-matcher"][0]
+    q, kiss = res.records["qreg"][0], res.records["kiss-matcher"][0]
     assert q["ir"] is None and q["num_correspondences"] > 0 and "features" in q["timings"]
     assert {"features", "matching", "pruning", "solver"} <= set(kiss["timings"])  # KISS-Matcher's own stages
     assert q["success"], q  # an easy synthetic pair
