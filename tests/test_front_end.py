@@ -89,3 +89,13 @@ def test_orientation_never_lists_the_pairs_of_a_dense_cloud(monkeypatch):
     points, normals = _bumpy_surface(1500, seed=5)
     got = orient_normals_by_curvature(points, normals, 10.0, max_neighbours=64)
     np.testing.assert_array_equal(got, _brute_orientation(points, normals, 10.0, 64))
+
+
+@pytest.mark.parametrize("fa, fb, match", [(np.ones((5, 33)), np.ones((0, 33)), "fb is empty"),
+                                           (np.ones((5, 33)), np.ones((5, 32)), r"\(5, 33\) and \(5, 32\)"),
+                                           (np.ones(33), np.ones((5, 33)), "must be")])
+def test_match_features_names_bad_descriptors(fa, fb, match):
+    from qreg3d.features import match_features
+
+    with pytest.raises(ValueError, match=match):
+        match_features(fa, fb)

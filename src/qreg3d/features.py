@@ -125,6 +125,11 @@ def match_features(fa: np.ndarray, fb: np.ndarray, *, mutual: bool = True, ratio
     """
     _check_ratio(ratio)
     _check_top_k(top_k, mutual)
+    fa, fb = np.asarray(fa), np.asarray(fb)
+    if fa.ndim != 2 or fb.ndim != 2 or fa.shape[1] != fb.shape[1]:
+        raise ValueError(f"descriptors must be (N, D) and (M, D) with the same D, got {fa.shape} and {fb.shape}")
+    if not len(fb):
+        raise ValueError("no descriptors to match against (fb is empty)")
     if top_k > 1:
         if ratio is not None:
             raise ValueError("top_k > 1 and a ratio test do not combine (the ratio test keeps one match)")
