@@ -99,3 +99,19 @@ def test_match_features_names_bad_descriptors(fa, fb, match):
 
     with pytest.raises(ValueError, match=match):
         match_features(fa, fb)
+
+
+def test_point_pair_features_keep_the_bits_of_the_summed_form():
+    pytest.importorskip("torch", reason="qreg3d.learned needs the torch extra")
+    from qreg3d.learned.inputs import point_pair_features
+
+    rng = np.random.default_rng(1)
+    points, normals = _bumpy_surface(300, seed=2)
+    idx = rng.integers(0, 300, size=(300, 12))
+    d = points[idx] - points[:, None, :]
+    dist = np.linalg.norm(d, axis=-1)
+    u = d / np.maximum(dist, 1e-12)[..., None]
+    ni, nj = normals[:, None, :], normals[idx]
+    summed = np.stack([dist / 0.05, np.abs((ni * d).sum(-1)) / 0.05, np.abs((ni * u).sum(-1)),
+                       np.abs((nj * u).sum(-1)), np.abs((ni * nj).sum(-1))], axis=-1)
+    np.testing.assert_array_equal(point_pair_features(points, normals, idx, 0.05), summed)

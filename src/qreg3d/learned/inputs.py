@@ -34,11 +34,18 @@ def point_pair_features(points, normals, idx, unit: float) -> np.ndarray:
     |d| / unit, |n_i . d| / unit, |n_i . u|, |n_j . u|, |n_i . n_j|.
     """
     d = points[idx] - points[:, None, :]
-    dist = np.linalg.norm(d, axis=-1)
+    dist = np.sqrt(_dot(d, d))
     u = d / np.maximum(dist, 1e-12)[..., None]
     ni, nj = normals[:, None, :], normals[idx]
-    return np.stack([dist / unit, np.abs((ni * d).sum(-1)) / unit, np.abs((ni * u).sum(-1)),
-                     np.abs((nj * u).sum(-1)), np.abs((ni * nj).sum(-1))], axis=-1)
+    return np.stack([dist / unit, np.abs(_dot(ni, d)) / unit, np.abs(_dot(ni, u)), np.abs(_dot(nj, u)),
+                     np.abs(_dot(ni, nj))], axis=-1)
+
+
+def _dot(a, b):
+    """Row-wise dot product of (..., 3) arrays in ``sum(-1)``'s order ((x + y) + z: the same bits, tested on the
+    shared clouds) without its per-row reduction overhead (half the time of the point-pair features)."""
+    p = a * b
+    return (p[..., 0] + p[..., 1]) + p[..., 2]
 
 
 def fpfh_histograms(points: np.ndarray, unit: float, scales=DEFAULT_FPFH_SCALES) -> np.ndarray:
