@@ -23,6 +23,7 @@ import os
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -177,7 +178,8 @@ def main():
         results[label], results["this checkout"] = {}, {}
         env = dict(os.environ, PYTHONPATH=str(Path(args.baseline).resolve()))
         for setting in only:
-            old = Path(args.save or "frontend_speed").with_suffix(".baseline.json")
+            old = (Path(args.save).with_suffix(".baseline.json") if args.save  # else scratch, not the work tree
+                   else Path(tempfile.gettempdir()) / "frontend_speed.baseline.json")
             cmd = [sys.executable, __file__, "--save", str(old), "--only", setting]
             subprocess.run(cmd + (["--pairs", str(args.pairs)] if args.pairs else []), env=env, check=True)
             results[label].update(json.loads(old.read_text()))
