@@ -176,7 +176,7 @@ def _fit_block(xp, patches, centres, ridge):
     second = xp.matmul(xp.matrix_transpose(y), y)  # (K, 3, 3) second moments about the centre
     basis = patch_basis(y, second)
     yt = xp.matmul(xp.matrix_transpose(basis), xp.matrix_transpose(y))  # (K, 3, k): coordinate rows in the basis
-    n, k = yt.shape[0], yt.shape[2]
+    k = yt.shape[2]
     # RMS radius (K,) from the trace of the second moments (a rotation does not change it); reductions are
     # written as matrix products throughout: numpy's sum over a middle axis was ~10x slower (docs/speed.md)
     scale = xp.sqrt((second[:, 0, 0] + second[:, 1, 1] + second[:, 2, 2]) / k)
