@@ -2,8 +2,8 @@
 
 Conventions: a pose ``T`` is a (4, 4) homogeneous matrix mapping SOURCE coordinates to TARGET coordinates,
 ``x_target = R x_source + t`` with ``R = T[:3, :3]``, ``t = T[:3, 3]``; point sets are (N, 3) row vectors.
-``transform_points`` / ``rotate_translate`` only use ``@``, ``.T``, indexing and ``+``, so they accept numpy and
-torch (any array-API) arrays alike; the other helpers are numpy / scipy.
+``transform_points`` / ``rotate_translate`` only use ``@``, ``.T``, indexing and ``+``, and ``cross_rows`` is
+array-API code, so they accept numpy and torch arrays alike; the other helpers are numpy / scipy.
 
 Every helper keeps the exact floating-point operation order of the inline code it replaced
 (``X @ T[:3, :3].T + T[:3, 3]`` etc.), so switching a caller to it changes no result bit.
@@ -11,9 +11,18 @@ Every helper keeps the exact floating-point operation order of the inline code i
 from __future__ import annotations
 
 import numpy as np
+from array_api_compat import array_namespace
 
-__all__ = ["transform_points", "rotate_translate", "relative_pose", "rotation_angle_deg", "rotation_error_deg",
+__all__ = ["cross_rows", "transform_points", "rotate_translate", "relative_pose", "rotation_angle_deg", "rotation_error_deg",
            "rotation_error", "rodrigues", "so3_exp", "rotation_zyx", "overlap_mask", "overlap_fraction"]
+
+
+def cross_rows(a, b):
+    """Row-wise cross product of (..., 3) arrays (numpy or torch): ``np.cross``'s arithmetic without its per-call
+    overhead (the local optimisation calls it on every Gauss-Newton step)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return array_namespace(a, b).stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
 
 
 def rotate_translate(R, t, X):

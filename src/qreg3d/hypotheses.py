@@ -9,6 +9,8 @@ from __future__ import annotations
 import numpy as np
 from array_api_compat import array_namespace, device
 
+from .geometry import cross_rows
+
 # Sign patterns S with det(S) = +1: with proper frames V_p, V_q, R = V_q S V_p^T is a rotation exactly
 # for these four (eigenvector signs are only defined up to +-1 per axis).
 PROPER_SIGNS = np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], dtype=np.float64)
@@ -67,19 +69,13 @@ def _unit(xp, v):
     return v / xp.where(n > 0, n, xp.ones_like(n))
 
 
-def _cross(xp, a, b):
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return xp.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
-
-
 def _frame_about(xp, v):
     """(P, 3, 3) proper frames whose first column is the unit vector v (P, 3); the other two complete it
     (any completion: the rotation solved below does not depend on it)."""
     axis = xp.argmin(xp.abs(v), axis=-1)
     helper = xp.astype(xp.arange(3, device=device(v))[None, :] == axis[:, None], v.dtype)
     u = _unit(xp, helper - xp.sum(helper * v, axis=-1, keepdims=True) * v)
-    return xp.stack([v, u, _cross(xp, v, u)], axis=-1)
+    return xp.stack([v, u, cross_rows(v, u)], axis=-1)
 
 
 def _pair_arrays(p, q, normals_p, normals_q, pairs):
@@ -161,12 +157,12 @@ def oriented_pair_consistency(p, q, normals_p, normals_q, pairs, threshold: floa
     d, e = _unit(xp, d), _unit(xp, e)
     dot = lambda a, b: xp.sum(a * b, axis=-1)  # noqa: E731
     sin_min = float(np.sin(np.radians(min_normal_angle)))
-    ok = ok & (xp.maximum(xp.linalg.vector_norm(_cross(xp, ni, d), axis=-1),
-                          xp.linalg.vector_norm(_cross(xp, nj, d), axis=-1)) > sin_min)
+    ok = ok & (xp.maximum(xp.linalg.vector_norm(cross_rows(ni, d), axis=-1),
+                          xp.linalg.vector_norm(cross_rows(nj, d), axis=-1)) > sin_min)
     tol = float(np.radians(angle_tol))
     angle = lambda c: xp.acos(xp.clip(c, -1.0, 1.0))  # noqa: E731
-    src = (dot(ni, nj), dot(ni, d), dot(nj, d), dot(d, _cross(xp, ni, nj)))
-    tgt = (dot(mi, mj), dot(mi, e), dot(mj, e), dot(e, _cross(xp, mi, mj)))
+    src = (dot(ni, nj), dot(ni, d), dot(nj, d), dot(d, cross_rows(ni, nj)))
+    tgt = (dot(mi, mj), dot(mi, e), dot(mj, e), dot(e, cross_rows(mi, mj)))
     cols = []
     for si, sj in PAIR_SIGNS.tolist():
         good = ok

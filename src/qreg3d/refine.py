@@ -14,6 +14,7 @@ import numpy as np
 from array_api_compat import array_namespace, device
 from scipy.spatial.transform import Rotation
 
+from .geometry import cross_rows
 from .scoring import PoseResiduals, rotate_each, squared_residuals, truncated_cost
 
 
@@ -42,13 +43,6 @@ def kabsch(p, q, weights=None):
     return R, t
 
 
-def _cross(a, b):
-    """Row-wise cross product of (..., 3) arrays: np.cross's arithmetic without its per-call overhead."""
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
-
-
 def point_to_plane_step(R, t, p, q, normals, weights, plane_weight: float = 4.0, iterations: int = 2):
     """Gauss-Newton on ``sum_i w_i (|R p_i + t - q_i|^2 + b (n_i . (R p_i + t - q_i))^2)``, for S poses at once.
 
@@ -73,7 +67,7 @@ def point_to_plane_step(R, t, p, q, normals, weights, plane_weight: float = 4.0,
         x = moved - c[:, None, :]
         e = x + (c + t)[:, None, :] - q
         # d e / d(omega, delta) = [-[x]_x, I];  n . e  ->  [(x cross n)^T, n^T]
-        xn = _cross(x, normals)  # (S, K, 3)
+        xn = cross_rows(x, normals)  # (S, K, 3)
         wn = plane_weight * w
         xnw = xn * wn[..., None]
         A = np.empty((len(R), 6, 6))
@@ -93,7 +87,7 @@ def point_to_plane_step(R, t, p, q, normals, weights, plane_weight: float = 4.0,
         A[:, :3, 3:] += Sx
         A[:, 3:, :3] += np.swapaxes(Sx, 1, 2)
         A[:, 3:, 3:] += sw[:, None, None] * eye3
-        b[:, :3] += np.matmul(w[:, None, :], _cross(x, e))[:, 0]
+        b[:, :3] += np.matmul(w[:, None, :], cross_rows(x, e))[:, 0]
         b[:, 3:] += np.matmul(w[:, None, :], e)[:, 0]
         A[~ok] = eye6
         A += 1e-9 * np.trace(A, axis1=1, axis2=2)[:, None, None] * eye6
