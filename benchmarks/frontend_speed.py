@@ -94,10 +94,16 @@ def _breakdown(features, pr, voxel, model):
         return {"descriptors": t_desc, "matching": t_match}
     import torch
 
+    from qreg3d.learned import inference
+
     s, t = feats.feature_points(pr.source, pr.target, voxel, 33, "the learned matcher")
     soft = inspect.signature(model.match).parameters["target_points"].default is not None  # inference needs none
+    # the learned keypoint cap where this code has one (qreg3d.learned.MAX_KEYPOINTS)
+    cap = getattr(inference, "MAX_KEYPOINTS", None)
+    keep = [feats.keypoint_subset(len(c), cap) if cap else None for c in (s, t)]
     with torch.no_grad():
-        (gs, gt), t_geo = _timed(lambda: (model.geometry(s, voxel), model.geometry(t, voxel)))
+        (gs, gt), t_geo = _timed(lambda: [model.geometry(c, voxel) if k is None else model.geometry(c, voxel, k)
+                                          for c, k in zip((s, t), keep)])
         (fs, ft), t_net = _timed(lambda: (model.describe(gs), model.describe(gt)))
         _, t_match = _timed(model.match, fs, ft, *([torch.as_tensor(t, dtype=fs.dtype)] if soft else []))
     return {"geometry": t_geo, "network": t_net, "matching": t_match}

@@ -11,11 +11,20 @@ paper's KITTI rule (RRE < 5 deg, RTE < 2 m) and the stricter PointDSC one (RTE <
 pairs as stored at 5 cm, success by the benchmark's RMSE < 0.2 m, only for caps below the largest cloud's count.
 Synthetic rooms: the first ``--rooms`` pairs of ``synthetic-indoor`` (~25k points, the bench's FPFH voxel of 2 x the
 median spacing, ~4 cm: ~11k centroids per cloud), with ``qreg`` and with ``q`` (no local optimisation), RMSE < 0.2 m.
-Times: the whole ``register_clouds`` call, median over cases (the CPU is shared: compare within one run).
+Times: the whole ``register_clouds`` call (learned: its two steps, ``match_clouds`` + ``register``), median over cases (the CPU is shared: compare within one run).
+
+``--learned-caps none,4000,3000,2500,2000``: the learned matcher's cap (``qreg3d.learned.MAX_KEYPOINTS``,
+``features="learned"``) on the 19 3DMatch pairs at 5 cm, each source also moved by ``--learned-motions`` - 1 random
+rigid motions (the matcher is rotation invariant; the subset is not), and on the first ``--rooms`` rooms of
+``synthetic-indoor`` and of ``synthetic-indoor-lo`` (overlap 0.1-0.3) at 5 cm (seeds the matcher never trained on:
+its rooms are seeded from 1000).  RR (RMSE < 0.2 m), RR of the 9 held-out
+pairs (a fragment 21 or 34: the others trained the matcher), the mean inlier ratio of the matches (10 cm).
+``--learned-caps ""`` skips it; ``--skip-fpfh`` runs only it.
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 
 import numpy as np
@@ -27,7 +36,7 @@ from qreg3d.data import DATASETS
 from qreg3d.data.io import read_points, read_transform
 from qreg3d.data.kitti import load_kitti
 from qreg3d.data.threedmatch import load_fragment_pairs
-from qreg3d.metrics import PROTOCOLS
+from qreg3d.metrics import PROTOCOLS, inlier_ratio
 from qreg3d.preprocess import median_spacing, voxel_downsample
 
 
@@ -54,12 +63,71 @@ def errors(T, T_gt):
     return rre, float(np.linalg.norm(T[:3, 3] - T_gt[:3, 3]))
 
 
+def moved(pair, motions: int, rng):
+    """``pair`` and ``motions`` - 1 copies with the source moved by a random rigid motion (GT updated)."""
+    out = [pair]
+    for _ in range(motions - 1):
+        R, t = Rotation.random(random_state=rng).as_matrix(), rng.uniform(-10, 10, 3)
+        M = np.eye(4)
+        M[:3, :3], M[:3, 3] = R, t
+        out.append(dataclasses.replace(pair, name=f"{pair.name} (moved)", source=pair.source @ R.T + t,
+                                       transformation=pair.transformation @ np.linalg.inv(M)))
+    return out
+
+
+def learned_rows(caps, motions: int, rooms: int):
+    """Rows of the learned matcher's cap table (module docstring)."""
+    from qreg3d.learned import load_matcher
+    from qreg3d.train import DataConfig
+
+    hold = set(DataConfig().holdout_fragments)
+    rng = np.random.default_rng(0)
+    frag = [m for p in load_fragment_pairs(require_data("3dmatch"), voxel_size=None) for m in moved(p, motions, rng)]
+    held = [bool({int(x) for x in p.name.split(" ")[0].rsplit("/", 1)[-1].split("-")} & hold) for p in frag]
+    sets = [(f"3DMatch fragments (5 cm) x {motions} poses", frag),
+            ("synthetic rooms (5 cm)", DATASETS["synthetic-indoor"](None, limit=rooms)),
+            ("synthetic rooms, overlap 0.1-0.3 (5 cm)", DATASETS["synthetic-indoor-lo"](None, limit=rooms))]
+    model = load_matcher(None)
+    qreg3d.register_clouds(frag[0].source, frag[0].target, voxel_size=0.05, features="learned", checkpoint=model)
+    rows = []
+    for cap in caps:
+        for label, cases in sets:
+            ok, ir, times = [], [], []
+            for p in cases:
+                # register_clouds' two steps, so that the matches are at hand for the IR (no scores: the
+                # learned confidences pick the matches only, as register_clouds does)
+                t0 = time.perf_counter()
+                m = qreg3d.features.match_clouds(p.source, p.target, 0.05, features="learned", checkpoint=model,
+                                                 max_keypoints=cap)
+                r = qreg3d.register(m.dense_source, m.dense_target, (m.p, m.q), inlier_threshold=0.075)
+                times.append(time.perf_counter() - t0)
+                ok.append(bool(PROTOCOLS["3dmatch-rmse"](r.transformation, p)["success"]))
+                ir.append(inlier_ratio(m.p, m.q, p.transformation, 0.1))
+            failed = sorted({p.name.split(" ")[0] for p, o in zip(cases, ok) if not o})
+            rr_held = (f"{100 * np.mean([o for o, h in zip(ok, held) if h]):.1f}" if cases is frag else "-")
+            rows.append([label, "none" if cap is None else cap, len(cases), f"{100 * np.mean(ok):.1f}", rr_held,
+                         f"{100 * np.mean(ir):.1f}", f"{1000 * np.median(times):.0f}", ", ".join(failed) or "-"])
+    return rows
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--caps", default="10000,7000,5000,3500")
     ap.add_argument("--motions", type=int, default=6)
     ap.add_argument("--rooms", type=int, default=6)
+    ap.add_argument("--learned-caps", default="none,4000,3000,2500,2000")
+    ap.add_argument("--learned-motions", type=int, default=3)
+    ap.add_argument("--skip-fpfh", action="store_true")
     args = ap.parse_args()
+    if args.learned_caps:
+        caps = [None if c == "none" else int(c) for c in args.learned_caps.split(",")]
+        rows = learned_rows(caps, args.learned_motions, args.rooms)
+        print("Learned matcher (`features=\"learned\"`), `max_keypoints` per cloud:\n")
+        print(markdown_table(["input", "max_keypoints", "cases", "RR %", "RR % held-out pairs", "mean IR %",
+                              "median ms", "failed"], rows))
+        print()
+    if args.skip_fpfh:
+        return
     caps = [int(c) for c in args.caps.split(",")]
     cases = lidar_cases(args.motions)
     frag = load_fragment_pairs(require_data("3dmatch"), voxel_size=None)

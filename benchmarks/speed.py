@@ -15,7 +15,10 @@ machine load (the CPU is shared: compare ratios from one run).  Printed:
 2. median ms per stage at K = 5000 (5 %) and on FPFH (fastest of ``--repeat`` interleaved runs), new vs
    baseline, with the total in wall clock and in process CPU time (less sensitive to other jobs);
 3. time and peak memory (ru_maxrss of a fresh subprocess per K) for K = 5k ... 100k at 5 % on one pair;
-4. bit-identity of the new poses across repeated runs and across 1 and 2 BLAS threads (every case).
+4. bit-identity of the new poses across repeated runs and across 1 and 2 BLAS threads (every case);
+5. raw scans -> pose against KISS-Matcher, and the learned front end;
+6. the targets of issue 9, with the quadric fits (+ neighbourhood queries) timed alone beside them: a part of
+   every registration that no option skips, so a bound on what any ratio of this design can reach.
 """
 from __future__ import annotations
 
@@ -123,6 +126,40 @@ def build_inputs(path, pairs, settings, K=5000):
     return cases
 
 
+def floor_times(inputs, case_ids, repeat: int, k: int = 50) -> dict:
+    """Seconds per case of the two parts of a ``qreg`` registration that no option skips, timed alone (fastest of
+    ``repeat``): the k-neighbourhood queries of the distinct matched points of both sides (``qreg3d.surface.
+    neighbourhoods`` in the kd-trees ``register`` builds) and the quadric fits and frames there
+    (``fit_local_quadrics`` + ``local_frames``: the array-API code the torch solver shares, section 3.1).
+    Returns {"queries": [s], "fits": [s]} in the order of ``case_ids``."""
+    from scipy.spatial import cKDTree
+
+    from qreg3d.surface import fit_local_quadrics, local_frames, neighbourhoods, unique_rows
+
+    data = np.load(inputs, allow_pickle=False)
+    out = {"queries": [], "fits": []}
+    for i in case_ids:
+        clouds = data[f"src{data['cloud'][i]}"], data[f"tgt{data['cloud'][i]}"]
+        best = {"queries": np.inf, "fits": np.inf}
+        for _ in range(repeat):
+            spent = {"queries": 0.0, "fits": 0.0}
+            for cloud, centres in zip(clouds, (data[f"p{i}"], data[f"q{i}"])):
+                tree = cKDTree(cloud, balanced_tree=False, compact_nodes=False)  # as api.register
+                centres = centres[unique_rows(centres)[0]]
+                t0 = time.perf_counter()
+                idx = neighbourhoods(cloud, centres, k, tree)[0]
+                spent["queries"] += time.perf_counter() - t0
+                patches = cloud[idx]
+                t0 = time.perf_counter()
+                for a in range(0, len(centres), 4096):  # qreg's FIT_CHUNK
+                    local_frames(fit_local_quadrics(patches[a:a + 4096], centres[a:a + 4096]))
+                spent["fits"] += time.perf_counter() - t0
+            best = {key: min(best[key], spent[key]) for key in best}
+        for key in out:
+            out[key].append(best[key])
+    return out
+
+
 def recall(poses, cases, pairs, overlap):
     from qreg3d.metrics import pose_errors
 
@@ -190,6 +227,7 @@ def main():
                     if name not in PEERS and r["pose"] != res[i][name]["pose"]:  # Open3D: not bit-reproducible
                         raise RuntimeError(f"{name}: case {i} gave two different poses")
         workers.close()
+        floor = floor_times(inputs, timed_cases, args.repeat)
     poses = {name: np.array([res[i][name]["pose"] for i in range(len(cases))]) for name in versions}
 
     # 1. recall and moved poses
@@ -228,6 +266,11 @@ def main():
         rows.append([lab, "**baseline / new (median total)**"] + [""] * (len(STAGES) - 1)
                     + [f"{med(OLD, 'wall') / med(NEW, 'wall'):.2f}x", f"{med(OLD, 'cpu') / med(NEW, 'cpu'):.2f}x"])
     print(table(["input", "code"] + list(STAGES[:-1]) + ["total (wall)", "total (CPU)"], rows))
+    floor_ms = {lab: {key: 1000 * np.median([v for i, v in zip(timed_cases, floor[key]) if cases[i][0] == lab])
+                      for key in floor} for lab in ("gt 5%", "fpfh")}
+    print(f"\nTimed alone, same cases (fastest of {args.repeat}), median ms: "
+          + "; ".join(f"{lab}: neighbourhood queries {v['queries']:.1f}, quadric fits + frames {v['fits']:.1f}"
+                      for lab, v in floor_ms.items()))
 
     # 4. determinism
     a, b = poses["new, 1 BLAS thread"], poses["new, 2 BLAS threads"]
@@ -276,8 +319,14 @@ def main():
          f"{ratio(gt[NEW]['wall'], gt[o3d]['wall']):.2f}"],
         ["K = 5000, 5 %: the same without the trust step both share", "",
          f"{ratio(gt[NEW]['wall'] - gt[NEW]['trust'], gt[o3d]['wall'] - gt[o3d]['trust']):.2f}"],
+        ["K = 5000, 5 %: the quadric fits alone / Open3D RANSAC-50K", "",
+         f"{ratio(floor_ms['gt 5%']['fits'] / 1000, gt[o3d]['wall']):.2f}"],
         ["FPFH: qreg / Open3D RANSAC-50K", "<= 0.1", f"{ratio(fp[NEW]['wall'], fp[o3d]['wall']):.2f}"],
+        ["FPFH: the quadric fits alone / Open3D RANSAC-50K", "",
+         f"{ratio(floor_ms['fpfh']['fits'] / 1000, fp[o3d]['wall']):.2f}"],
         ["FPFH: baseline / new qreg", ">= 3", f"{ratio(fp[OLD]['wall'], fp[NEW]['wall']):.2f}"],
+        ["FPFH: baseline / (the neighbourhood queries + quadric fits alone)", "",
+         f"{ratio(fp[OLD]['wall'], (floor_ms['fpfh']['fits'] + floor_ms['fpfh']['queries']) / 1000):.2f}"],
     ]
     for label, (t_new, t_kiss, rr_new, rr_kiss) in raw["ratios"].items():
         out.append([f"{label}: register_clouds / KISS-Matcher (RR {rr_new:.1f} vs {rr_kiss:.1f} %)", "<= 1",

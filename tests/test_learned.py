@@ -226,3 +226,38 @@ def test_the_split_package_keeps_its_public_names():
     pts = _surface(300)
     idx, _ = neighbourhoods(pts, pts, 16)  # one PCA: the surface module's
     np.testing.assert_array_equal(inputs.pca_normals(pts, 16), np.asarray(pca_frames(pts[idx], pts).normals))
+
+
+def test_keypoint_cap_describes_and_matches_a_strided_subset():
+    """The learned front end's cap: the geometry computes histograms at the described keypoints only (the same
+    rows as the full call's), their descriptors are the full geometry's there, and the matches index the
+    downsampled clouds through the subset."""
+    from qreg3d.descriptors import keypoint_subset
+    from qreg3d.learned import match
+
+    torch.manual_seed(0)
+    model = Matcher().eval()
+    src, tgt, _ = _toy_pair()
+    keep = keypoint_subset(len(src), 300)
+    full, capped = geometry(src, 0.05), geometry(src, 0.05, described=keep)
+    np.testing.assert_array_equal(capped.hist, full.hist[keep])
+    np.testing.assert_array_equal(capped.ppf, full.ppf)
+    with torch.no_grad():
+        assert torch.allclose(model.describe(capped), model.describe(full, keep), atol=1e-6)
+    with pytest.raises(ValueError, match="described rows only"):
+        model.describe(capped, keep)
+    corr, scores = match(model, src, tgt, 0.05, max_matches=None, max_keypoints=300)
+    kept_t = keypoint_subset(len(tgt), 300)
+    assert len(corr) == len(keep) and np.array_equal(np.sort(corr[:, 0]), keep)
+    assert np.isin(corr[:, 1], kept_t).all() and np.all(np.diff(scores) <= 0)
+    a, b = match(model, src, tgt, 0.05, max_keypoints=None), match(model, src, tgt, 0.05)
+    assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])  # None: every keypoint (match()'s default)
+
+
+@pytest.mark.parametrize("cap", [0, 5, -1, True, 2.5, "all"])
+def test_bad_keypoint_caps_are_named(cap):
+    import qreg3d
+
+    src, tgt, _ = _toy_pair()
+    with pytest.raises(ValueError, match="max_keypoints"):
+        qreg3d.features.match_clouds(src, tgt, 0.05, max_keypoints=cap)

@@ -12,7 +12,7 @@ from scipy.spatial import cKDTree
 from .checks import as_points, check_scores, correspondence_points, integer, real_number
 from .confidence import RELIABLE_CONFIDENCE, assess_pose, match_normals
 from .estimators import Problem, get_estimator
-from .features import MAX_KEYPOINTS, ORIENT_VOXELS, match_clouds
+from .features import ORIENT_VOXELS, match_clouds
 from .preprocess import median_spacing
 from .scoring import squared_residuals
 
@@ -179,7 +179,7 @@ def _low_confidence_message(trust) -> str:
 
 
 def register_clouds(source, target, *, voxel_size: float, method: str = "qreg", features: str = "fpfh",
-                    mutual: bool | None = None, checkpoint=None, max_keypoints: int | None = MAX_KEYPOINTS,
+                    mutual: bool | None = None, checkpoint=None, max_keypoints: int | str | None = "auto",
                     orient_voxels: float | None = ORIENT_VOXELS,
                     **kwargs) -> RegistrationResult:
     """Two raw scans in, pose out: :func:`qreg3d.features.match_clouds` (downsample at ``voxel_size``, describe,
@@ -189,9 +189,9 @@ def register_clouds(source, target, *, voxel_size: float, method: str = "qreg", 
     Args:
         source (N, 3), target (M, 3): raw clouds (numpy, torch or open3d).  voxel_size: feature voxel, > 0.
         features: "fpfh" (Open3D) or "learned" (the committed learned matcher, torch).
-        mutual, checkpoint, max_keypoints, orient_voxels: as for :func:`~qreg3d.features.match_clouds` (FPFH
-            keypoints per cloud at most, default ``MAX_KEYPOINTS`` = 5000, None: all; FPFH normals oriented by
-            curvature within ``ORIENT_VOXELS`` = 3 voxels, None: Open3D's signs).
+        mutual, checkpoint, max_keypoints, orient_voxels: as for :func:`~qreg3d.features.match_clouds`
+            (keypoints per cloud at most, "auto": each front end's measured cap, None: all; FPFH normals oriented
+            by curvature within ``ORIENT_VOXELS`` = 3 voxels, None: Open3D's signs).
         method, **kwargs: as for :func:`register` (``scores``: the FPFH match confidences; none for the
         learned matcher, whose confidences only pick its matches).
     Returns:

@@ -10,7 +10,7 @@ from scipy.spatial import cKDTree
 from .checks import as_points
 from .preprocess import median_spacing, voxel_downsample
 
-__all__ = ["feature_points", "fpfh", "orient_normals_by_curvature"]
+__all__ = ["feature_points", "fpfh", "keypoint_subset", "orient_normals_by_curvature"]
 
 
 def _open3d():
@@ -111,3 +111,11 @@ def feature_points(source, target, voxel_size: float, min_points: int, what: str
                              f"at least the spacing (e.g. 0.05 for indoor scans in metres, 0.3 for LiDAR)")
         out.append(down)
     return out[0], out[1]
+
+
+def keypoint_subset(n: int, max_keypoints: int | None) -> np.ndarray | None:
+    """Indices of an evenly strided subset of ``max_keypoints`` of ``n`` voxel centroids (voxel-key order, so
+    spread over the cloud), or None when ``n`` is within the cap (or there is none)."""
+    if max_keypoints is None or n <= max_keypoints:
+        return None
+    return np.unique(np.linspace(0, n - 1, int(max_keypoints)).round().astype(np.int64))

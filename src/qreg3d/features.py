@@ -9,7 +9,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .checks import as_points
-from .descriptors import feature_points, fpfh, orient_normals_by_curvature
+from .descriptors import feature_points, fpfh, keypoint_subset, orient_normals_by_curvature
 from .preprocess import voxel_downsample
 
 MIN_FEATURE_POINTS = 10  # below this a 100-neighbour FPFH is meaningless
@@ -152,14 +152,6 @@ def match_features(fa: np.ndarray, fb: np.ndarray, *, mutual: bool = True, ratio
     return np.c_[rows, j].astype(np.int64), 1.0 / (1.0 + d_ab / (med + 1e-12))
 
 
-def keypoint_subset(n: int, max_keypoints: int | None) -> np.ndarray | None:
-    """Indices of an evenly strided subset of ``max_keypoints`` of ``n`` voxel centroids (voxel-key order, so
-    spread over the cloud), or None when ``n`` is within the cap (or there is none)."""
-    if max_keypoints is None or n <= max_keypoints:
-        return None
-    return np.unique(np.linspace(0, n - 1, int(max_keypoints)).round().astype(np.int64))
-
-
 def fpfh_correspondences(source, target, voxel_size: float, *, mutual: bool = True,
                          max_keypoints: int | None = MAX_KEYPOINTS, orient_radius: float | None = None,
                          ratio: float | None = None, top_k: int = 1):
@@ -212,7 +204,7 @@ class Matches:
 
 
 def match_clouds(source, target, voxel_size: float, *, features: str = "fpfh", mutual: bool | None = None,
-                 checkpoint=None, max_keypoints: int | None = MAX_KEYPOINTS,
+                 checkpoint=None, max_keypoints: int | str | None = "auto",
                  orient_voxels: float | None = ORIENT_VOXELS, ratio: float | None = None,
                  top_k: int = 1) -> Matches:
     """The raw-scan front end: downsample, describe, match; and the denser clouds for the local surfaces.
@@ -228,7 +220,10 @@ def match_clouds(source, target, voxel_size: float, *, features: str = "fpfh", m
             (which keeps its 1000 most confident matches instead, see :func:`qreg3d.learned.match`).
         checkpoint: ``features="learned"``: a trained model (path, or a loaded ``qreg3d.learned.Matcher``;
             None: the committed Q-REG* checkpoint).
-        max_keypoints: FPFH: keypoints per cloud at most (:func:`fpfh_correspondences`).
+        max_keypoints: keypoints described and matched per cloud at most (an evenly strided subset of the
+            voxel centroids above it: :func:`fpfh_correspondences`, :func:`qreg3d.learned.match`); "auto" (default):
+            the front end's own cap, chosen by benchmarks/keypoint_cap.py (FPFH ``MAX_KEYPOINTS`` = 5000, the
+            learned matcher ``qreg3d.learned.MAX_KEYPOINTS``); None: all.
         orient_voxels: FPFH: orient the normals by curvature within this many voxels (``ORIENT_VOXELS`` = 3,
             chosen by measurement, see the constant); None: Open3D's signs.
         ratio: FPFH: also Lowe's ratio test at this ratio (:func:`match_features`); None (default, chosen by
@@ -248,6 +243,12 @@ def match_clouds(source, target, voxel_size: float, *, features: str = "fpfh", m
         raise ValueError("top_k= is for features='fpfh'")
     _check_ratio(ratio)
     _check_top_k(top_k, True if mutual is None else mutual)
+    if not (max_keypoints is None or max_keypoints == "auto" or (isinstance(max_keypoints, (int, np.integer))
+                                                                and not isinstance(max_keypoints, bool)
+                                                                and max_keypoints >= MIN_FEATURE_POINTS)):
+        raise ValueError(f"max_keypoints must be 'auto', None (all) or an integer >= {MIN_FEATURE_POINTS}, "
+                         f"got {max_keypoints!r}")
+    cap = {} if max_keypoints == "auto" else {"max_keypoints": max_keypoints}
     if not (isinstance(voxel_size, (int, float)) and np.isfinite(voxel_size) and voxel_size > 0):
         raise ValueError(f"voxel_size must be a positive number, got {voxel_size!r}")
     if orient_voxels is not None and not (isinstance(orient_voxels, (int, float)) and np.isfinite(orient_voxels)
@@ -262,11 +263,11 @@ def match_clouds(source, target, voxel_size: float, *, features: str = "fpfh", m
         model = checkpoint if isinstance(checkpoint, Matcher) else None
         src, tgt, corr, scores = learned_correspondences(source, target, voxel_size,
                                                          None if model is not None else checkpoint,
-                                                         mutual=bool(mutual), model=model)
+                                                         mutual=bool(mutual), model=model, **cap)
     else:
         src, tgt, corr, scores = fpfh_correspondences(source, target, voxel_size,
                                                       mutual=True if mutual is None else mutual,
-                                                      max_keypoints=max_keypoints, ratio=ratio, top_k=top_k,
+                                                      ratio=ratio, top_k=top_k, **cap,
                                                       orient_radius=None if orient_voxels is None
                                                       else orient_voxels * voxel_size)
     if len(corr) < 3:

@@ -281,7 +281,8 @@ def cache_arrays(data: list[PairData]) -> dict[str, np.ndarray]:
     for i, d in enumerate(data):
         for k, v in vars(d).items():
             if isinstance(v, Geometry):
-                arrays.update({f"{i}/{k}.{f}": np.asarray(a) for f, a in vars(v).items()})
+                # a field left None (Geometry.described: every row described) is not stored; it reads back None
+                arrays.update({f"{i}/{k}.{f}": np.asarray(a) for f, a in vars(v).items() if a is not None})
             else:
                 arrays[f"{i}/{k}"] = np.asarray(v)
     return arrays

@@ -31,10 +31,10 @@ One job per module: :mod:`.inputs` (the fixed numpy inputs: geometry features), 
 from .checkpoint import CHECKPOINT_DIR, DEFAULT_CHECKPOINT, load_matcher
 from .inputs import (DEFAULT_FPFH_SCALES, FPFH_BINS, NUM_PPF, ORIENT_RADIUS, Geometry, fpfh_histograms, geometry,
                        pca_normals, point_pair_features)
-from .inference import MAX_MATCHES, learned_correspondences, match
+from .inference import MAX_KEYPOINTS, MAX_MATCHES, learned_correspondences, match
 from .losses import matcher_losses, pose_loss_term
 from .network import Matcher
 
-__all__ = ["CHECKPOINT_DIR", "DEFAULT_CHECKPOINT", "DEFAULT_FPFH_SCALES", "FPFH_BINS", "MAX_MATCHES", "NUM_PPF",
-           "ORIENT_RADIUS", "Geometry", "Matcher", "fpfh_histograms", "geometry", "learned_correspondences",
+__all__ = ["CHECKPOINT_DIR", "DEFAULT_CHECKPOINT", "DEFAULT_FPFH_SCALES", "FPFH_BINS", "MAX_KEYPOINTS", "MAX_MATCHES",
+           "NUM_PPF", "ORIENT_RADIUS", "Geometry", "Matcher", "fpfh_histograms", "geometry", "learned_correspondences",
            "load_matcher", "match", "matcher_losses", "pca_normals", "point_pair_features", "pose_loss_term"]

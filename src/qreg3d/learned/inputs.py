@@ -48,37 +48,47 @@ def _dot(a, b):
     return (p[..., 0] + p[..., 1]) + p[..., 2]
 
 
-def fpfh_histograms(points: np.ndarray, unit: float, scales=DEFAULT_FPFH_SCALES) -> np.ndarray:
-    """(N, 33 * len(scales)) Hellinger-embedded FPFH of ``points`` at radii ``scales`` x ``unit`` (Open3D).
+def fpfh_histograms(points: np.ndarray, unit: float, scales=DEFAULT_FPFH_SCALES, indices=None) -> np.ndarray:
+    """(N, 33 * len(scales)) Hellinger-embedded FPFH of ``points`` at radii ``scales`` x ``unit`` (Open3D);
+    ``indices`` (n,) int: only at those points, (n, 33 * len(scales)), the same rows as the full call's (their
+    neighbourhoods still reach into every point).
 
     Each of FPFH's three 11-bin blocks sums to 100 in Open3D: scaled to 1 and square-rooted, so Euclidean
     distances between descriptors are Hellinger distances between the histograms.
     """
     if not len(scales):
-        return np.zeros((len(points), 0))
-    h = fpfh(points, unit, feature_radius=[s * unit for s in scales], orient_radius=ORIENT_RADIUS * unit)
+        return np.zeros((len(points) if indices is None else len(indices), 0))
+    h = fpfh(points, unit, feature_radius=[s * unit for s in scales], orient_radius=ORIENT_RADIUS * unit,
+             indices=indices)
     return np.sqrt(np.clip(h, 0, None) / 100.0)
 
 
 @dataclass
 class Geometry:
     """Fixed (non-learned) inputs of one cloud: keypoints (N, 3), neighbour indices (N, k), point-pair
-    features (N, k, 5), FPFH histograms (N, 33 * scales)."""
+    features (N, k, 5), FPFH histograms (N, 33 * scales), or (n, 33 * scales) at the rows ``described`` (n,)
+    int64 only (None: every row has its histogram)."""
 
     points: np.ndarray
     idx: np.ndarray
     ppf: np.ndarray
     hist: np.ndarray
+    described: np.ndarray | None = None
 
 
 def geometry(points: np.ndarray, unit: float, k: int = 32, normal_k: int = 16,
-             fpfh_scales=DEFAULT_FPFH_SCALES) -> Geometry:
-    """Neighbourhoods (k nearest other keypoints), point-pair features and FPFH of keypoints ``points``."""
+             fpfh_scales=DEFAULT_FPFH_SCALES, described=None) -> Geometry:
+    """Neighbourhoods (k nearest other keypoints), point-pair features and FPFH of keypoints ``points``.
+
+    ``described`` (n,) int: the keypoints that will be described (a keypoint cap): their histograms only (the
+    costliest input); every keypoint keeps its neighbourhood and point-pair features, which the described ones'
+    second ring reads."""
     points = np.asarray(points, dtype=np.float64)
     tree = cKDTree(points)
     kk = min(k + 1, len(points))
     _, idx = tree.query(points, k=kk, workers=-1)
     idx = idx[:, 1:]  # drop the point itself
     normals = pca_normals(points, normal_k, tree)
+    described = None if described is None else np.asarray(described, dtype=np.int64)
     return Geometry(points, idx.astype(np.int64), point_pair_features(points, normals, idx, unit),
-                    fpfh_histograms(points, unit, fpfh_scales))
+                    fpfh_histograms(points, unit, fpfh_scales, described), described)

@@ -49,20 +49,28 @@ class Matcher(nn.Module):
     def config(self) -> dict:
         return {"k": self.k, "hidden": self.hidden, "dim": self.dim, "fpfh_scales": list(self.fpfh_scales)}
 
-    def geometry(self, points: np.ndarray, unit: float) -> Geometry:
-        """The fixed inputs this model reads (:func:`geometry` with its k and FPFH scales)."""
-        return geometry(points, unit, self.k, fpfh_scales=self.fpfh_scales)
+    def geometry(self, points: np.ndarray, unit: float, described=None) -> Geometry:
+        """The fixed inputs this model reads (:func:`geometry` with its k and FPFH scales; ``described``: the
+        keypoints :meth:`describe` will describe, None: all)."""
+        return geometry(points, unit, self.k, fpfh_scales=self.fpfh_scales, described=described)
 
     def describe(self, geo: Geometry, subset=None) -> torch.Tensor:
-        """L2-normalised descriptors (len(subset) or N, out_dim) of the keypoints of ``geo``.
+        """L2-normalised descriptors (len(subset) or N, out_dim) of the keypoints of ``geo``: ``subset`` (n,)
+        int, or the rows ``geo.described`` when the geometry holds only theirs (then no other subset).
 
         out_dim = dim (learned embedding) + 33 * len(fpfh_scales) (learned linear metric on the histograms).
         """
+        if geo.described is not None:
+            if subset is not None:
+                raise ValueError("this Geometry holds the histograms of its described rows only: describe() them "
+                                 "without a subset")
+            subset, hist = geo.described, geo.hist
+        else:
+            hist = geo.hist if subset is None else geo.hist[np.asarray(subset)]
         p = next(self.parameters())
         ppf = torch.as_tensor(geo.ppf, dtype=p.dtype, device=p.device)
         idx = torch.as_tensor(geo.idx, device=p.device)
-        hist = torch.as_tensor(geo.hist if subset is None else geo.hist[np.asarray(subset)], dtype=p.dtype,
-                               device=p.device)
+        hist = torch.as_tensor(hist, dtype=p.dtype, device=p.device)
         if subset is not None:  # first ring only where needed: the subset and its neighbours
             subset = np.asarray(subset)
             need, inv = np.unique(np.concatenate([subset, geo.idx[subset].ravel()]), return_inverse=True)
