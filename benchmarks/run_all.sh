@@ -18,7 +18,7 @@ python real_pairs.py --ratios "" --methods "$ALL;open3d-ransac-50k;open3d-ransac
 python real_pairs.py --ratios 0.05,0.01 --no-fpfh --methods "$ALL;open3d-ransac-50k;open3d-ransac-1k" \
   > results_estimators_gt.md
 python speed.py > results_speed.md
-# the raw-scan front end (docs/speed-frontend.md): the FPFH keypoint cap, the curvature orientation
+# the raw-scan front end (docs/speed-frontend.md): the FPFH and learned keypoint caps, the curvature orientation
 python keypoint_cap.py --caps 20000,10000,7000,5000,3500 > results_keypoint_cap.md
 python orientation_speed.py > results_orientation_speed.md
 python neighbour_ties.py > results_neighbour_ties.md

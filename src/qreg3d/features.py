@@ -16,7 +16,7 @@ MIN_FEATURE_POINTS = 10  # below this a 100-neighbour FPFH is meaningless
 # FPFH keypoints described and matched per cloud: above this many voxel centroids an evenly strided subset is
 # used.  Chosen with benchmarks/keypoint_cap.py (results_keypoint_cap.md): on the shared LiDAR scans (3 KITTI pairs
 # and the fast_gicp pair, ~20k centroids at 0.3 m, each under 6 rigid motions) 5000 registers 24 of 24 like
-# 10 000 and 20 000 (all), in 571 ms against 785 and 1346 (median); at 5 cm 3DMatch fragments have 3.8k-6.2k
+# 10 000 and 20 000 (all), in 596 ms against 788 and 1338 (median); at 5 cm 3DMatch fragments have 3.8k-6.2k
 # centroids and the capped ones register as before (89.5 %); 6 synthetic rooms (~11k centroids): qreg 6 of 6 (5 at
 # 10 000 and 20 000), q 5 of 6 (6).  3500 loses a 3DMatch pair and two rooms.
 MAX_KEYPOINTS = 5000

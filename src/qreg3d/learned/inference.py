@@ -15,7 +15,7 @@ MAX_MATCHES = 1000
 # Keypoints described and matched per cloud by the raw-scan front end (register_clouds); above it an evenly strided
 # subset.  Chosen with benchmarks/keypoint_cap.py (results_keypoint_cap.md): the 19 3DMatch pairs at 5 cm (3.8k-6.2k
 # keypoints) each in 3 poses, RR 93.0 % with every keypoint, 94.7 % at 2500 and 2000, 93.0 % at 3000, 91.2 % at 4000;
-# 6 synthetic rooms (~11k keypoints) 6 of 6 at every cap; a pair's time 969 -> 635 ms (the dual softmax is N x M,
+# 6 synthetic rooms (~11k keypoints) 6 of 6 at every cap; a pair's time 903 -> 630 ms (the dual softmax is N x M,
 # the descriptors N).  The matches' inlier ratio falls with the cap (28 -> 21 % on 3DMatch, 32 -> 13 % in the
 # rooms: a sparser target has no keypoint within 10 cm of some true matches) while RR holds.
 MAX_KEYPOINTS = 2500
