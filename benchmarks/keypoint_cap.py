@@ -1,9 +1,10 @@
-"""The FPFH keypoint cap of ``register_clouds`` (``features.MAX_KEYPOINTS``): registration recall, errors and time
+"""The keypoint caps of ``register_clouds``: FPFH (``features.MAX_KEYPOINTS``): registration recall, errors and time
 per cap on the shared LiDAR scans, each also moved by random rigid motions (the strided keypoint subset follows the
 voxel-key order, so a moved cloud gets another subset: the motions test the cap's luck as well as its size), and
 on the 3DMatch fragments for the caps that reach them.
 
     python benchmarks/keypoint_cap.py [--caps 10000,7000,5000,3500] [--motions 6] [--rooms 6]
+                                      [--learned-caps none,4000,3000,2500,2000] [--learned-motions 3] [--skip-fpfh]
 
 LiDAR: the 3 KITTI pairs (0.3 m voxel) and the fast_gicp outdoor pair (0.3 m), source moved by ``--motions``
 rigid motions (the first: none; the others: a uniform random rotation and up to 10 m, seeded), success by the
@@ -11,7 +12,8 @@ paper's KITTI rule (RRE < 5 deg, RTE < 2 m) and the stricter PointDSC one (RTE <
 pairs as stored at 5 cm, success by the benchmark's RMSE < 0.2 m, only for caps below the largest cloud's count.
 Synthetic rooms: the first ``--rooms`` pairs of ``synthetic-indoor`` (~25k points, the bench's FPFH voxel of 2 x the
 median spacing, ~4 cm: ~11k centroids per cloud), with ``qreg`` and with ``q`` (no local optimisation), RMSE < 0.2 m.
-Times: the whole ``register_clouds`` call (learned: its two steps, ``match_clouds`` + ``register``), median over cases (the CPU is shared: compare within one run).
+Times: the whole ``register_clouds`` call (learned: its two steps, ``match_clouds`` + ``register``), median over
+cases (the CPU is shared: compare within one run).
 
 ``--learned-caps none,4000,3000,2500,2000``: the learned matcher's cap (``qreg3d.learned.MAX_KEYPOINTS``,
 ``features="learned"``) on the 19 3DMatch pairs at 5 cm, each source also moved by ``--learned-motions`` - 1 random

@@ -261,3 +261,14 @@ def test_bad_keypoint_caps_are_named(cap):
     src, tgt, _ = _toy_pair()
     with pytest.raises(ValueError, match="max_keypoints"):
         qreg3d.features.match_clouds(src, tgt, 0.05, max_keypoints=cap)
+
+
+@pytest.mark.parametrize("cap", [0, -3, True, 2.5])
+def test_bad_keypoint_caps_are_named_by_every_front_end(cap):
+    from qreg3d.features import fpfh_correspondences
+
+    src, tgt, _ = _toy_pair()
+    with pytest.raises(ValueError, match="max_keypoints"):
+        learned_correspondences(src, tgt, 0.05, model=Matcher(), max_keypoints=cap)
+    with pytest.raises(ValueError, match="max_keypoints"):
+        fpfh_correspondences(src, tgt, 0.05, max_keypoints=cap)

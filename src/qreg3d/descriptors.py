@@ -115,7 +115,11 @@ def feature_points(source, target, voxel_size: float, min_points: int, what: str
 
 def keypoint_subset(n: int, max_keypoints: int | None) -> np.ndarray | None:
     """Indices of an evenly strided subset of ``max_keypoints`` of ``n`` voxel centroids (voxel-key order, so
-    spread over the cloud), or None when ``n`` is within the cap (or there is none)."""
+    spread over the cloud), or None when ``n`` is within the cap (or there is none).  ValueError unless
+    ``max_keypoints`` is None or an integer >= 1."""
+    integral = isinstance(max_keypoints, (int, np.integer)) and not isinstance(max_keypoints, bool)
+    if max_keypoints is not None and not (integral and max_keypoints >= 1):
+        raise ValueError(f"max_keypoints must be None (all) or an integer >= 1, got {max_keypoints!r}")
     if max_keypoints is None or n <= max_keypoints:
         return None
     return np.unique(np.linspace(0, n - 1, int(max_keypoints)).round().astype(np.int64))
