@@ -328,9 +328,11 @@ def main():
         ["FPFH: baseline / (the neighbourhood queries + quadric fits alone)", "",
          f"{ratio(fp[OLD]['wall'], (floor_ms['fpfh']['fits'] + floor_ms['fpfh']['queries']) / 1000):.2f}"],
     ]
-    for label, (t_new, t_kiss, rr_new, rr_kiss) in raw["ratios"].items():
+    for label, (t_new, t_kiss, rr_new, rr_kiss, *desc) in raw["ratios"].items():
         out.append([f"{label}: register_clouds / KISS-Matcher (RR {rr_new:.1f} vs {rr_kiss:.1f} %)", "<= 1",
                     f"{ratio(t_new, t_kiss):.2f}"])
+        if desc:
+            out.append([f"{label}: the FPFH descriptors alone / KISS-Matcher", "", f"{ratio(desc[0], t_kiss):.2f}"])
     if raw.get("learned") is not None:
         out.append(["learned front end, s per 3DMatch pair (median)", "<= 0.7", f"{raw['learned']:.2f}"])
     if 5000 in new and 50000 in new:
@@ -350,6 +352,8 @@ def raw_scans(limit, repeat: int = 1):
     import qreg3d
     from _common import require_data
     from qreg3d.bench import DEFAULT_PROTOCOL, BenchConfig, _loader, benchmark
+    from qreg3d.features import (MAX_KEYPOINTS, MIN_FEATURE_POINTS, ORIENT_VOXELS, feature_points, fpfh,
+                                 keypoint_subset)
     from qreg3d.metrics import PROTOCOLS
 
     print(f"\n## Raw scans -> pose (bench --correspondences raw, the clouds as stored, methods interleaved per pair, "
@@ -373,8 +377,24 @@ def raw_scans(limit, repeat: int = 1):
             rows.append([label, m, rr[m][1], f"{rr[m][0]:.1f}", f"{1000 * med[m]:.0f}"])
         ratios[label] = (med["qreg"], med["kiss-matcher"], rr["qreg"][0], rr["kiss-matcher"][0])
         if dataset == "3dmatch-all":
-            times, ok = None, []
             pairs = _loader(dataset)(root, voxel_size=0, limit=limit)
+            # Open3D's normals + FPFH alone, as register_clouds computes them (keypoints, cap, oriented normals):
+            # the part of the raw-scan time that stays whatever the estimator does
+            desc = []
+            for pr in pairs:
+                fastest_desc = np.inf
+                for _ in range(repeat):
+                    src, tgt = feature_points(pr.source, pr.target, voxel, MIN_FEATURE_POINTS, "FPFH")
+                    t0 = time.perf_counter()
+                    for c in (src, tgt):
+                        fpfh(c, voxel, orient_radius=ORIENT_VOXELS * voxel,
+                             indices=keypoint_subset(len(c), MAX_KEYPOINTS))
+                    fastest_desc = min(fastest_desc, time.perf_counter() - t0)
+                desc.append(fastest_desc)
+            ratios[label] += (float(np.median(desc)),)
+            rows.append([label, "qreg: its FPFH descriptors alone (normals, orientation, FPFH)", len(desc), "-",
+                         f"{1000 * np.median(desc):.0f}"])
+            times, ok = None, []
             for _ in range(repeat):
                 run = []
                 for pr in pairs:

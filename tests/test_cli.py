@@ -105,3 +105,25 @@ def test_register_learned_without_torch_names_the_extra(tmp_path, capsys, monkey
     assert main(["register", str(tmp_path / "s.npy"), str(tmp_path / "s.npy"), "--voxel-size", "0.05",
                  "--features", "learned"]) == 2
     assert "needs torch" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("flag, expected", [([], "auto"), (["--max-keypoints", "all"], None),
+                                            (["--max-keypoints", "300"], 300), (["--max-keypoints", "auto"], "auto")])
+def test_register_passes_the_keypoint_cap(tmp_path, monkeypatch, flag, expected):
+    from qreg3d import api
+    from qreg3d.cli import main
+
+    pts = wavy_surface(np.random.default_rng(0), 500)
+    write_points(tmp_path / "s.npy", pts)
+    seen = {}
+
+    def fake(source, target, **kw):  # register_clouds without the front end: the arguments are the point
+        import dataclasses
+
+        seen.update(kw)
+        res = api.register(source, target, np.c_[np.arange(100), np.arange(100)], method="q")
+        return dataclasses.replace(res, diagnostics=dict(res.diagnostics, num_matches=100))
+
+    monkeypatch.setattr(api, "register_clouds", fake)
+    assert main(["register", str(tmp_path / "s.npy"), str(tmp_path / "s.npy"), "--voxel-size", "0.05", *flag]) == 0
+    assert seen["max_keypoints"] == expected

@@ -49,6 +49,8 @@ BAD_NUMBERS = [
     (["register", "s", "t", "-c", "c", "--threshold", "0"], "--threshold", "number > 0"),
     (["register", "s", "t", "-c", "c", "--threshold", "inf"], "--threshold", "number > 0"),
     (["register", "s", "t", "--voxel-size", "-0.05"], "--voxel-size", "number > 0"),
+    (["register", "s", "t", "--voxel-size", "0.05", "--max-keypoints", "5"], "--max-keypoints", "integer >= 10"),
+    (["register", "s", "t", "--voxel-size", "0.05", "--max-keypoints", "many"], "--max-keypoints", "'all'"),
     (["register", "s", "t", "-c", "c", "--k", "8"], "--k", "integer >= 9"),  # the old name of --neighbours
     (["register", "s", "t", "-c", "c", "--neighbours", "8"], "--neighbours", "integer >= 9"),
     (["register", "s", "t", "-c", "c", "--seed", "-3"], "--seed", "integer >= 0"),
@@ -103,6 +105,7 @@ def test_bench_config_is_checked_from_python_too(tmp_path):
     (["--voxel-size", "0.05", "--scores", "s.npy"], ["--scores", "only with --correspondences"]),
     (["--voxel-size", "0.05", "--checkpoint", "m.pt"], ["--checkpoint", "only with --features learned"]),
     (["--features", "learned"], ["--correspondences FILE", "--voxel-size"]),
+    (["-c", "c.npy", "--max-keypoints", "all"], ["--max-keypoints", "not with --correspondences"]),
     (["-c", "c.npy", "-o", "same.txt", "--json", "same.txt"], ["--output and --json"]),
 ])
 def test_register_contradicting_options_fail_before_reading(tmp_path, capsys, extra, words):

@@ -115,10 +115,24 @@ def _demo(args) -> int:
     return 0
 
 
+def _max_keypoints(text: str):
+    """--max-keypoints: "auto" (each front end's cap), "all" (None) or an integer >= 10 (MIN_FEATURE_POINTS)."""
+    if text in ("auto", "all"):
+        return None if text == "all" else "auto"
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 10:
+        raise argparse.ArgumentTypeError(f"{text!r}: 'auto', 'all' or an integer >= 10")
+    return value
+
+
 def _check_register(args) -> None:
     """Options that contradict each other or would be ignored: ValueError before anything is read."""
     from_clouds = [o for o, v in (("--voxel-size", args.voxel_size), ("--features", args.features),
                                   ("--checkpoint", args.checkpoint)) if v is not None]
+    from_clouds += ["--max-keypoints"] if args.max_keypoints != "auto" else []
     if args.correspondences is not None and from_clouds:
         raise ValueError(f"{', '.join(from_clouds)}: not with --correspondences/-c; matches come either from a "
                          "file (-c) or from the clouds (--voxel-size [--features] [--checkpoint]), not both")
@@ -141,7 +155,7 @@ def _register(args) -> int:
     common = dict(method=args.method, inlier_threshold=args.threshold, k=args.neighbours, seed=args.seed)
     if args.correspondences is None:
         res = api.register_clouds(source, target, voxel_size=args.voxel_size, features=args.features or "fpfh",
-                                  checkpoint=args.checkpoint, **common)
+                                  checkpoint=args.checkpoint, max_keypoints=args.max_keypoints, **common)
         return _write_result(args, res, res.diagnostics["num_matches"])
     c = read_correspondences(args.correspondences)
     corr = (c[:, :3], c[:, 3:]) if c.shape[1] == 6 else c
@@ -387,6 +401,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --voxel-size: FPFH (Open3D, the default) or the learned matcher (torch)")
     r.add_argument("--checkpoint", default=None, help="with --features learned: a trained model.pt (default: the "
                    "committed checkpoints/matcher_qreg.pt)")
+    r.add_argument("--max-keypoints", type=_max_keypoints, default="auto", help="with --voxel-size: keypoints "
+                   "described and matched per cloud at most: auto (default: FPFH 5000, learned 2500, chosen by "
+                   "benchmarks/keypoint_cap.py), all, or a number")
     r.add_argument("--method", "-m", type=_method, default="qreg", help=method_help)
     r.add_argument("--threshold", type=POSITIVE, default=None, help="inlier threshold (default: 5 x median point "
                    "spacing)")
