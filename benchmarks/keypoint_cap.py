@@ -52,11 +52,16 @@ def lidar_cases(motions: int):
     out = []
     for name, s, t, T in base:
         for m in range(motions):
-            M = np.eye(4)
-            if m:
-                M[:3, :3], M[:3, 3] = Rotation.random(random_state=rng).as_matrix(), rng.uniform(-10, 10, 3)
+            M = random_motion(rng) if m else np.eye(4)
             out.append((f"{name} #{m}", s @ M[:3, :3].T + M[:3, 3], t, T @ np.linalg.inv(M)))
     return out
+
+
+def random_motion(rng) -> np.ndarray:
+    """(4, 4) rigid motion: a uniform random rotation and a translation of up to 10 m per axis (seeded ``rng``)."""
+    M = np.eye(4)
+    M[:3, :3], M[:3, 3] = Rotation.random(random_state=rng).as_matrix(), rng.uniform(-10, 10, 3)
+    return M
 
 
 def errors(T, T_gt):
@@ -69,10 +74,8 @@ def moved(pair, motions: int, rng):
     """``pair`` and ``motions`` - 1 copies with the source moved by a random rigid motion (GT updated)."""
     out = [pair]
     for _ in range(motions - 1):
-        R, t = Rotation.random(random_state=rng).as_matrix(), rng.uniform(-10, 10, 3)
-        M = np.eye(4)
-        M[:3, :3], M[:3, 3] = R, t
-        out.append(dataclasses.replace(pair, name=f"{pair.name} (moved)", source=pair.source @ R.T + t,
+        M = random_motion(rng)
+        out.append(dataclasses.replace(pair, name=f"{pair.name} (moved)", source=pair.source @ M[:3, :3].T + M[:3, 3],
                                        transformation=pair.transformation @ np.linalg.inv(M)))
     return out
 
@@ -80,12 +83,12 @@ def moved(pair, motions: int, rng):
 def learned_rows(caps, motions: int, rooms: int):
     """Rows of the learned matcher's cap table (module docstring)."""
     from qreg3d.learned import load_matcher
-    from qreg3d.train import DataConfig
+    from qreg3d.train import DataConfig, _fragments
 
     hold = set(DataConfig().holdout_fragments)
     rng = np.random.default_rng(0)
     frag = [m for p in load_fragment_pairs(require_data("3dmatch"), voxel_size=None) for m in moved(p, motions, rng)]
-    held = [bool({int(x) for x in p.name.split(" ")[0].rsplit("/", 1)[-1].split("-")} & hold) for p in frag]
+    held = [bool(_fragments(p.name.split(" ")[0]) & hold) for p in frag]  # the training split's own rule
     sets = [(f"3DMatch fragments (5 cm) x {motions} poses", frag),
             ("synthetic rooms (5 cm)", DATASETS["synthetic-indoor"](None, limit=rooms)),
             ("synthetic rooms, overlap 0.1-0.3 (5 cm)", DATASETS["synthetic-indoor-lo"](None, limit=rooms))]

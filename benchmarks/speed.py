@@ -134,6 +134,7 @@ def floor_times(inputs, case_ids, repeat: int, k: int = 50) -> dict:
     Returns {"queries": [s], "fits": [s]} in the order of ``case_ids``."""
     from scipy.spatial import cKDTree
 
+    from qreg3d.estimators.qreg import FIT_CHUNK
     from qreg3d.surface import fit_local_quadrics, local_frames, neighbourhoods, unique_rows
 
     data = np.load(inputs, allow_pickle=False)
@@ -151,8 +152,8 @@ def floor_times(inputs, case_ids, repeat: int, k: int = 50) -> dict:
                 spent["queries"] += time.perf_counter() - t0
                 patches = cloud[idx]
                 t0 = time.perf_counter()
-                for a in range(0, len(centres), 4096):  # qreg's FIT_CHUNK
-                    local_frames(fit_local_quadrics(patches[a:a + 4096], centres[a:a + 4096]))
+                for a in range(0, len(centres), FIT_CHUNK):  # as qreg.correspondence_frames
+                    local_frames(fit_local_quadrics(patches[a:a + FIT_CHUNK], centres[a:a + FIT_CHUNK]))
                 spent["fits"] += time.perf_counter() - t0
             best = {key: min(best[key], spent[key]) for key in best}
         for key in out:

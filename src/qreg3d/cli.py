@@ -19,6 +19,7 @@ from .checks import (NEIGHBOURS, NON_NEGATIVE_INT, NUM_CORRESPONDENCES, POSITIVE
                      check_method, cli_methods)
 from .bench import HARNESS_OPTIONS
 from .estimators import describe, methods, required_options
+from .features import KEYPOINT_CAP
 
 
 def _method(text: str) -> str:
@@ -116,16 +117,13 @@ def _demo(args) -> int:
 
 
 def _max_keypoints(text: str):
-    """--max-keypoints: "auto" (each front end's cap), "all" (None) or an integer >= 10 (MIN_FEATURE_POINTS)."""
+    """--max-keypoints: "auto" (each front end's cap), "all" (None) or a count (``KEYPOINT_CAP``)."""
     if text in ("auto", "all"):
         return None if text == "all" else "auto"
     try:
-        value = int(text)
-    except ValueError:
-        value = 0
-    if value < 10:
-        raise argparse.ArgumentTypeError(f"{text!r}: 'auto', 'all' or an integer >= 10")
-    return value
+        return KEYPOINT_CAP(text)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(f"must be 'auto', 'all' or {KEYPOINT_CAP.describe()}, got {text!r}") from None
 
 
 def _check_register(args) -> None:

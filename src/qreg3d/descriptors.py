@@ -7,7 +7,7 @@ import numpy as np
 from scipy import sparse
 from scipy.spatial import cKDTree
 
-from .checks import as_points
+from .checks import POSITIVE_INT, as_points
 from .preprocess import median_spacing, voxel_downsample
 
 __all__ = ["feature_points", "fpfh", "keypoint_subset", "orient_normals_by_curvature"]
@@ -117,9 +117,8 @@ def keypoint_subset(n: int, max_keypoints: int | None) -> np.ndarray | None:
     """Indices of an evenly strided subset of ``max_keypoints`` of ``n`` voxel centroids (voxel-key order, so
     spread over the cloud), or None when ``n`` is within the cap (or there is none).  ValueError unless
     ``max_keypoints`` is None or an integer >= 1."""
-    integral = isinstance(max_keypoints, (int, np.integer)) and not isinstance(max_keypoints, bool)
-    if max_keypoints is not None and not (integral and max_keypoints >= 1):
-        raise ValueError(f"max_keypoints must be None (all) or an integer >= 1, got {max_keypoints!r}")
+    if max_keypoints is not None:
+        POSITIVE_INT.check("max_keypoints", max_keypoints)
     if max_keypoints is None or n <= max_keypoints:
         return None
     return np.unique(np.linspace(0, n - 1, int(max_keypoints)).round().astype(np.int64))

@@ -8,11 +8,12 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .checks import as_points
+from .checks import Bounds, as_points
 from .descriptors import feature_points, fpfh, keypoint_subset, orient_normals_by_curvature
 from .preprocess import voxel_downsample
 
 MIN_FEATURE_POINTS = 10  # below this a 100-neighbour FPFH is meaningless
+KEYPOINT_CAP = Bounds(int, MIN_FEATURE_POINTS)  # an explicit max_keypoints of match_clouds (and the CLI)
 # FPFH keypoints described and matched per cloud: above this many voxel centroids an evenly strided subset is
 # used.  Chosen with benchmarks/keypoint_cap.py (results_keypoint_cap.md): on the shared LiDAR scans (3 KITTI pairs
 # and the fast_gicp pair, ~20k centroids at 0.3 m, each under 6 rigid motions) 5000 registers 24 of 24 like
@@ -27,9 +28,9 @@ MAX_KEYPOINTS = 5000
 ORIENT_VOXELS = 3.0
 FEATURES = ("fpfh", "learned")
 
-__all__ = ["FEATURES", "MAX_KEYPOINTS", "ORIENT_VOXELS", "MIN_FEATURE_POINTS", "Matches", "feature_points", "fpfh",
-           "fpfh_correspondences", "keypoint_subset", "match_clouds", "match_features", "nearest_neighbours",
-           "orient_normals_by_curvature"]
+__all__ = ["FEATURES", "KEYPOINT_CAP", "MAX_KEYPOINTS", "ORIENT_VOXELS", "MIN_FEATURE_POINTS", "Matches",
+           "feature_points", "fpfh", "fpfh_correspondences", "keypoint_subset", "match_clouds", "match_features",
+           "nearest_neighbours", "orient_normals_by_curvature"]
 
 
 def _ckdtree_sqdist(u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -243,12 +244,11 @@ def match_clouds(source, target, voxel_size: float, *, features: str = "fpfh", m
         raise ValueError("top_k= is for features='fpfh'")
     _check_ratio(ratio)
     _check_top_k(top_k, True if mutual is None else mutual)
-    if not (max_keypoints is None or max_keypoints == "auto" or (isinstance(max_keypoints, (int, np.integer))
-                                                                and not isinstance(max_keypoints, bool)
-                                                                and max_keypoints >= MIN_FEATURE_POINTS)):
-        raise ValueError(f"max_keypoints must be 'auto', None (all) or an integer >= {MIN_FEATURE_POINTS}, "
+    auto = isinstance(max_keypoints, str) and max_keypoints == "auto"
+    if not (auto or max_keypoints is None or KEYPOINT_CAP.contains(max_keypoints)):
+        raise ValueError(f"max_keypoints must be 'auto', None (all) or {KEYPOINT_CAP.describe()}, "
                          f"got {max_keypoints!r}")
-    cap = {} if max_keypoints == "auto" else {"max_keypoints": max_keypoints}
+    cap = {} if auto else {"max_keypoints": max_keypoints}
     if not (isinstance(voxel_size, (int, float)) and np.isfinite(voxel_size) and voxel_size > 0):
         raise ValueError(f"voxel_size must be a positive number, got {voxel_size!r}")
     if orient_voxels is not None and not (isinstance(orient_voxels, (int, float)) and np.isfinite(orient_voxels)

@@ -13,8 +13,9 @@ from __future__ import annotations
 import numpy as np
 from array_api_compat import array_namespace
 
-__all__ = ["cross_rows", "transform_points", "rotate_translate", "relative_pose", "rotation_angle_deg", "rotation_error_deg",
-           "rotation_error", "rodrigues", "so3_exp", "rotation_zyx", "overlap_mask", "overlap_fraction"]
+__all__ = ["cross_rows", "transform_points", "rotate_translate", "relative_pose", "rotation_angle_deg",
+           "rotation_error_deg", "rotation_error", "rodrigues", "so3_exp", "rotation_zyx", "overlap_mask",
+           "overlap_fraction"]
 
 
 def cross_rows(a, b):
