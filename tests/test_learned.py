@@ -1,5 +1,6 @@
 """Learned matcher (qreg3d.learned, qreg3d.train): invariance, shapes, losses, L_pose gradients, training + resume."""
 import json
+import re
 
 import numpy as np
 import pytest
@@ -272,3 +273,15 @@ def test_bad_keypoint_caps_are_named_by_every_front_end(cap):
         learned_correspondences(src, tgt, 0.05, model=Matcher(), max_keypoints=cap)
     with pytest.raises(ValueError, match="max_keypoints"):
         fpfh_correspondences(src, tgt, 0.05, max_keypoints=cap)
+
+
+@pytest.mark.parametrize("described, words", [([10**6], "lie in [0, 1200)"), ([-1], "lie in [0, 1200)"),
+                                              ([1.5], "integer point indices"), ([[1, 2]], "1-D")])
+def test_bad_described_keypoints_are_named(described, words):
+    from qreg3d.descriptors import fpfh
+
+    src, _, _ = _toy_pair()
+    with pytest.raises(ValueError, match="described.*" + re.escape(words)):
+        geometry(src, 0.05, described=described)
+    with pytest.raises(ValueError, match="indices.*" + re.escape(words)):  # the FPFH below it names them too
+        fpfh(src, 0.05, indices=described)

@@ -118,6 +118,17 @@ def as_points(x, name: str) -> np.ndarray:
     return a
 
 
+def point_indices(x, n: int, name: str) -> np.ndarray:
+    """(m,) int64 rows of a cloud of ``n`` points; ValueError naming ``name`` for another shape, a non-integer dtype
+    or an index outside [0, n) (Open3D, for one, warns and drops an out-of-range index)."""
+    a = np.asarray(x)
+    if a.ndim != 1 or not (a.dtype.kind in "iu" or a.size == 0):
+        raise ValueError(f"{name} must be a 1-D array of integer point indices, got shape {a.shape} dtype {a.dtype}")
+    if a.size and (a.min() < 0 or a.max() >= n):
+        raise ValueError(f"{name} must lie in [0, {n}) ({n} points), got {a.min()} .. {a.max()}")
+    return a.astype(np.int64)
+
+
 def correspondence_points(correspondences, source: np.ndarray, target: np.ndarray):
     """(p, q) coordinates (K, 3) float64 from (K, 2) int (source index, target index) rows or a pair
     ``(source_points (K, 3), target_points (K, 3))``; ``source`` (N, 3), ``target`` (M, 3) already checked."""

@@ -7,7 +7,7 @@ import numpy as np
 from scipy import sparse
 from scipy.spatial import cKDTree
 
-from .checks import POSITIVE_INT, as_points
+from .checks import POSITIVE_INT, as_points, point_indices
 from .preprocess import median_spacing, voxel_downsample
 
 __all__ = ["feature_points", "fpfh", "keypoint_subset", "orient_normals_by_curvature"]
@@ -87,7 +87,7 @@ def fpfh(points: np.ndarray, voxel_size: float, *, normal_radius: float | None =
     radii = np.atleast_1d(feature_radius if feature_radius is not None else 5 * voxel_size)
     if not len(radii) or not (np.isfinite(radii).all() and (radii > 0).all()):
         raise ValueError(f"feature_radius must be positive (one or more radii), got {feature_radius!r}")
-    extra = () if indices is None else (np.asarray(indices, dtype=np.int64).tolist(),)
+    extra = () if indices is None else (point_indices(indices, len(points), "indices").tolist(),)
     return np.concatenate([np.asarray(o3d.pipelines.registration.compute_fpfh_feature(
         pcd, o3d.geometry.KDTreeSearchParamHybrid(radius=float(r), max_nn=100), *extra).data).T for r in radii],
         axis=1)

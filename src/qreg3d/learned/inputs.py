@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ..checks import point_indices
 from ..descriptors import fpfh
 from ..surface import neighbourhoods, pca_frames
 
@@ -84,11 +85,11 @@ def geometry(points: np.ndarray, unit: float, k: int = 32, normal_k: int = 16,
     costliest input); every keypoint keeps its neighbourhood and point-pair features, which the described ones'
     second ring reads."""
     points = np.asarray(points, dtype=np.float64)
+    described = None if described is None else point_indices(described, len(points), "described")
     tree = cKDTree(points)
     kk = min(k + 1, len(points))
     _, idx = tree.query(points, k=kk, workers=-1)
     idx = idx[:, 1:]  # drop the point itself
     normals = pca_normals(points, normal_k, tree)
-    described = None if described is None else np.asarray(described, dtype=np.int64)
     return Geometry(points, idx.astype(np.int64), point_pair_features(points, normals, idx, unit),
                     fpfh_histograms(points, unit, fpfh_scales, described), described)
