@@ -46,7 +46,7 @@ def main() -> None:
 
     from distributed import Client, LocalCluster
 
-    from qreg3d.bench import BenchConfig, _loader, run_pair
+    from qreg3d.lab.bench import BenchConfig, _loader, run_pair
 
     t0 = time.perf_counter()
     pairs = _loader(args.dataset)(args.root)

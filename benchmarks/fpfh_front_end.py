@@ -31,13 +31,13 @@ import numpy as np
 from _common import markdown_table, require_data
 
 import qreg3d
-from qreg3d.bench import load_3dmatch_all
+from qreg3d.lab.bench import load_3dmatch_all
 from qreg3d.data import load_bunny, load_kitti
 from qreg3d.data.threedmatch import load_fragment_pairs
-from qreg3d.descriptors import feature_points, fpfh
-from qreg3d.features import MIN_FEATURE_POINTS, match_clouds, match_features
+from qreg3d.frontend.descriptors import feature_points, fpfh
+from qreg3d.frontend import MIN_FEATURE_POINTS, match_clouds, match_features
 from qreg3d.geometry import transform_points
-from qreg3d.metrics import PROTOCOLS, correspondence_rmse, gt_correspondence_mask
+from qreg3d.lab.metrics import PROTOCOLS, correspondence_rmse, gt_correspondence_mask
 from qreg3d.preprocess import voxel_downsample
 
 VOXEL = 0.05

@@ -15,8 +15,8 @@ import numpy as np
 from _common import markdown_table, require_data, rotation_error_deg, true_matches
 
 from qreg3d.data.threedmatch import load_fragment_pairs
-from qreg3d.hypotheses import PROPER_SIGNS, hypotheses_from_frames
-from qreg3d.surface import fit_local_quadrics, local_frames, neighbourhoods, orient_axes_by_moments
+from qreg3d.core.hypotheses import PROPER_SIGNS, hypotheses_from_frames
+from qreg3d.core.surface import fit_local_quadrics, local_frames, neighbourhoods, orient_axes_by_moments
 
 
 def side(cloud, centres, k, moments):

@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 import qreg3d
-from qreg3d.metrics import correspondence_rmse, gt_correspondence_mask, rotation_error  # also in the baseline
+from qreg3d.lab.metrics import correspondence_rmse, gt_correspondence_mask, rotation_error  # also in the baseline
 from qreg3d.preprocess import voxel_downsample
 
 
@@ -81,11 +81,11 @@ def _breakdown(features, pr, voxel, model):
     """Seconds of the front end's pieces on one pair (the same calls in the old and the new code)."""
     import inspect
 
-    from qreg3d import features as feats
+    from qreg3d.frontend import features as feats
 
     if features == "fpfh":
         (s, t), _ = _timed(feats.feature_points, pr.source, pr.target, voxel, 10, "FPFH")
-        # the keypoint cap where this code has one (qreg3d.features.MAX_KEYPOINTS)
+        # the keypoint cap where this code has one (qreg3d.frontend.MAX_KEYPOINTS)
         cap = getattr(feats, "MAX_KEYPOINTS", None)
         keep = [feats.keypoint_subset(len(c), cap) if cap else None for c in (s, t)]
         (fs, ft), t_desc = _timed(lambda: [feats.fpfh(c, voxel) if k is None else feats.fpfh(c, voxel, indices=k)
@@ -94,11 +94,11 @@ def _breakdown(features, pr, voxel, model):
         return {"descriptors": t_desc, "matching": t_match}
     import torch
 
-    from qreg3d.learned import inference
+    from qreg3d.frontend.learned import inference
 
     s, t = feats.feature_points(pr.source, pr.target, voxel, 33, "the learned matcher")
     soft = inspect.signature(model.match).parameters["target_points"].default is not None  # inference needs none
-    # the learned keypoint cap where this code has one (qreg3d.learned.MAX_KEYPOINTS)
+    # the learned keypoint cap where this code has one (qreg3d.frontend.learned.MAX_KEYPOINTS)
     cap = getattr(inference, "MAX_KEYPOINTS", None)
     keep = [feats.keypoint_subset(len(c), cap) if cap else None for c in (s, t)]
     with torch.no_grad():
@@ -114,10 +114,10 @@ def _matches_digest(features, pr, voxel, model) -> str:
     import hashlib
 
     if features == "fpfh":
-        from qreg3d.features import fpfh_correspondences
+        from qreg3d.frontend import fpfh_correspondences
         s, t, c, scores = fpfh_correspondences(pr.source, pr.target, voxel)
     else:
-        from qreg3d.learned import learned_correspondences
+        from qreg3d.frontend.learned import learned_correspondences
         s, t, c, scores = learned_correspondences(pr.source, pr.target, voxel, model=model)
     return hashlib.sha1(b"".join(np.ascontiguousarray(a).tobytes()
                                  for a in (s[c[:, 0]], t[c[:, 1]], scores))).hexdigest()
@@ -131,7 +131,7 @@ def run(limit, only=SETTINGS) -> dict:
         if features == "learned":
             import torch
 
-            from qreg3d.learned import load_matcher
+            from qreg3d.frontend.learned import load_matcher
             torch.set_num_threads(int(os.environ.get("QREG3D_TORCH_THREADS", torch.get_num_threads())))
             model = load_matcher()
         qreg3d.register_clouds(pairs[0].source, pairs[0].target, voxel_size=voxel, features=features)  # warm-up

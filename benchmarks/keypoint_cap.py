@@ -15,7 +15,7 @@ median spacing, ~4 cm: ~11k centroids per cloud), with ``qreg`` and with ``q`` (
 Times: the whole ``register_clouds`` call (learned: its two steps, ``match_clouds`` + ``register``), median over
 cases (the CPU is shared: compare within one run).
 
-``--learned-caps none,4000,3000,2500,2000``: the learned matcher's cap (``qreg3d.learned.MAX_KEYPOINTS``,
+``--learned-caps none,4000,3000,2500,2000``: the learned matcher's cap (``qreg3d.frontend.learned.MAX_KEYPOINTS``,
 ``features="learned"``) on the 19 3DMatch pairs at 5 cm, each source also moved by ``--learned-motions`` - 1 random
 rigid motions (the matcher is rotation invariant; the subset is not), and on the first ``--rooms`` rooms of
 ``synthetic-indoor`` and of ``synthetic-indoor-lo`` (overlap 0.1-0.3) at 5 cm (seeds the matcher never trained on:
@@ -38,7 +38,7 @@ from qreg3d.data import DATASETS
 from qreg3d.data.io import read_points, read_transform
 from qreg3d.data.kitti import load_kitti
 from qreg3d.data.threedmatch import load_fragment_pairs
-from qreg3d.metrics import PROTOCOLS, inlier_ratio
+from qreg3d.lab.metrics import PROTOCOLS, inlier_ratio
 from qreg3d.preprocess import median_spacing, voxel_downsample
 
 
@@ -82,8 +82,8 @@ def moved(pair, motions: int, rng):
 
 def learned_rows(caps, motions: int, rooms: int):
     """Rows of the learned matcher's cap table (module docstring)."""
-    from qreg3d.learned import load_matcher
-    from qreg3d.train import DataConfig, _fragments
+    from qreg3d.frontend.learned import load_matcher
+    from qreg3d.lab.train import DataConfig, _fragments
 
     hold = set(DataConfig().holdout_fragments)
     rng = np.random.default_rng(0)
@@ -102,7 +102,7 @@ def learned_rows(caps, motions: int, rooms: int):
                 # register_clouds' two steps, so that the matches are at hand for the IR (no scores: the
                 # learned confidences pick the matches only, as register_clouds does)
                 t0 = time.perf_counter()
-                m = qreg3d.features.match_clouds(p.source, p.target, 0.05, features="learned", checkpoint=model,
+                m = qreg3d.frontend.match_clouds(p.source, p.target, 0.05, features="learned", checkpoint=model,
                                                  max_keypoints=cap)
                 r = qreg3d.register(m.dense_source, m.dense_target, (m.p, m.q), inlier_threshold=0.075)
                 times.append(time.perf_counter() - t0)

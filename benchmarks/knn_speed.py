@@ -1,5 +1,5 @@
 """Feature-space nearest neighbours for FPFH matching: cKDTree (the old matcher) against exact BLAS in numpy, raw
-faiss-cpu ``IndexFlatL2`` and ``qreg3d.features.nearest_neighbours`` (faiss proposes, float64 decides), on the FPFH
+faiss-cpu ``IndexFlatL2`` and ``qreg3d.frontend.nearest_neighbours`` (faiss proposes, float64 decides), on the FPFH
 descriptors of shared pairs: the first KITTI pair (0.3 m, ~20k x 20k) and the first 3DMatch pair (5 cm, ~5k x 5k).
 
     python benchmarks/knn_speed.py [--repeats 3]
@@ -19,7 +19,7 @@ from scipy.spatial import cKDTree
 
 from qreg3d.data.kitti import load_kitti
 from qreg3d.data.threedmatch import load_fragment_pairs
-from qreg3d.features import feature_points, fpfh, nearest_neighbours
+from qreg3d.frontend import feature_points, fpfh, nearest_neighbours
 
 
 def blas_nearest(a, b, block: int = 256):

@@ -3,7 +3,7 @@ configs/matcher_qreg.json) the pose loss L_pose, on the held-out real 3DMatch pa
 or 34: 9 of the 19 pairs of shared/data/3dmatch; no view of those fragments is ever trained on).
 
 Matches: learned descriptors of 5 cm keypoints, every source keypoint's best target, the 1000 most confident
-kept (qreg3d.learned.match), given as coordinates; local surfaces in the 2.5 cm clouds; inlier threshold 7.5 cm
+kept (qreg3d.frontend.learned.match), given as coordinates; local surfaces in the 2.5 cm clouds; inlier threshold 7.5 cm
 (as benchmarks/real_pairs.py; each registration is the bench harness' ``register_pair``, docs/bench.md);
 hypotheses scored by plain inlier counts (the paper's inference; ``--weighted``: the
 confidences weight the support).  Reference row: the library's FPFH front end (Open3D, 5 cm, mutual matches).
@@ -26,10 +26,10 @@ import numpy as np
 import torch
 from _common import markdown_table, require_data
 
-from qreg3d.features import fpfh, match_features
-from qreg3d.learned import CHECKPOINT_DIR, MAX_MATCHES, load_matcher
-from qreg3d.metrics import summarize
-from qreg3d.train import evaluate, real_pairs
+from qreg3d.frontend import fpfh, match_features
+from qreg3d.frontend.learned import CHECKPOINT_DIR, MAX_MATCHES, load_matcher
+from qreg3d.lab.metrics import summarize
+from qreg3d.lab.train import evaluate, real_pairs
 
 # (label, checkpoint kind, registration method).  Variants, only where --runs holds KIND-s*/model.pt: "qreg05"
 # (configs/matcher_qreg_gamma05.json: gamma = 0.5 m), "qregc" (configs/matcher_qreg_correct.json: L_pose only on
@@ -51,7 +51,7 @@ def checkpoints(runs, kind):
 
 
 def evaluate_checkpoint(job):
-    """(rows of :func:`qreg3d.train.evaluate`) for one checkpoint; a process-pool job."""
+    """(rows of :func:`qreg3d.lab.train.evaluate`) for one checkpoint; a process-pool job."""
     ck, methods, max_matches, pair_limit, use_scores = job
     torch.set_num_threads(1)
     pairs = real_pairs(require_data("3dmatch"), [21, 34], held_out=True)[:pair_limit]
@@ -60,8 +60,8 @@ def evaluate_checkpoint(job):
 
 
 def metrics(rows, method):
-    """The per-seed numbers of one method from :func:`qreg3d.train.evaluate` rows: the bench harness' summary
-    (:func:`qreg3d.metrics.summarize`, protocol 3dmatch-rmse: RRE / RTE medians over registered pairs)."""
+    """The per-seed numbers of one method from :func:`qreg3d.lab.train.evaluate` rows: the bench harness' summary
+    (:func:`qreg3d.lab.metrics.summarize`, protocol 3dmatch-rmse: RRE / RTE medians over registered pairs)."""
     s = summarize([{**r[method], "success": r[method]["ok"], "ir": r["ir"]} for r in rows], "3dmatch-rmse")
     return {"IR %": s["mean_ir"], "FMR %": s["fmr"], "RR %": s["rr"], "RRE deg": s["rre"], "RTE cm": 100 * s["rte"],
             "mean RRE": s["mean_rre"], "mean RTE cm": 100 * s["mean_rte"], "mean RMSE cm": 100 * s["mean_rmse"]}

@@ -14,7 +14,7 @@ from _common import markdown_table, require_data
 import qreg3d
 from qreg3d.data.correspondences import correspondences_from_ground_truth
 from qreg3d.data.threedmatch import load_fragment_pairs
-from qreg3d.metrics import pose_errors
+from qreg3d.lab.metrics import pose_errors
 
 
 def main():

@@ -5,9 +5,9 @@
 For the shared 3DMatch / 3DLoMatch pairs at 2.5 cm and the source side of K = 5000 GT + random-outlier matches at 5 %
 (seed = pair index, as benchmarks/speed.py), counts the distinct matched points whose k-neighbourhood (as a set)
 differs between the cloud and the same cloud moved (random rotation + 10 m; rotation + 1 km and x10 scale), for a
-plain ``cKDTree.query`` and for :func:`qreg3d.surface.neighbourhoods` (ties at the k-th place broken by index), and
+plain ``cKDTree.query`` and for :func:`qreg3d.core.surface.neighbourhoods` (ties at the k-th place broken by index), and
 how many of the points have a tie at the k-th place at all, and whether ``workers=-1`` (the default of
-:func:`~qreg3d.surface.neighbourhoods`) returns the neighbours of ``workers=1`` in the same order.
+:func:`~qreg3d.core.surface.neighbourhoods`) returns the neighbours of ``workers=1`` in the same order.
 """
 from __future__ import annotations
 
@@ -17,8 +17,8 @@ import numpy as np
 from _common import markdown_table, require_data
 from scipy.spatial import cKDTree
 
-from qreg3d.surface import TIE_RTOL, neighbourhoods, unique_rows
-from qreg3d.trust_suite import similarity
+from qreg3d.core.surface import TIE_RTOL, neighbourhoods, unique_rows
+from qreg3d.lab.trust_suite import similarity
 
 MOVES = {"rot+10m": similarity(1, 10.0), "rot+1km x10": similarity(2, 1000.0, 10.0)}
 

@@ -17,7 +17,7 @@ from scipy.spatial import cKDTree
 
 from qreg3d.data import DATASETS
 from qreg3d.data.threedmatch import load_fragment_pairs
-from qreg3d.descriptors import feature_points, orient_normals_by_curvature
+from qreg3d.frontend.descriptors import feature_points, orient_normals_by_curvature
 
 
 def previous(points, normals, radius, max_neighbours=128):

@@ -30,7 +30,7 @@ import tempfile
 
 from _common import markdown_table, require_data
 
-from qreg3d.bench import BenchConfig, benchmark
+from qreg3d.lab.bench import BenchConfig, benchmark
 
 SETTINGS = (  # label, dataset, data folder, cloud voxel (0: as stored, None: the loader's), feature voxel
     ("3DMatch raw fragments, 5 cm", "3dmatch-all", "3dmatch", 0, 0.05),

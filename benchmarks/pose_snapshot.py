@@ -32,7 +32,7 @@ def snapshot(methods, limit, raw):
             c, _ = correspondences_from_ground_truth(pr.source, pr.target, pr.transformation, 5000, ratio,
                                                      seed=i, match_radius=0.025)
             inputs.append((f"gt{ratio:g}", (pr.source[c[:, 0]], pr.target[c[:, 1]])))
-        src, tgt, c, _ = qreg3d.features.fpfh_correspondences(pr.source, pr.target, 0.05)
+        src, tgt, c, _ = qreg3d.frontend.fpfh_correspondences(pr.source, pr.target, 0.05)
         inputs.append(("fpfh", (src[c[:, 0]], tgt[c[:, 1]])))
         for label, corr in inputs:
             for m in methods:

@@ -12,7 +12,7 @@ import time
 import numpy as np
 from _common import markdown_table
 
-from qreg3d.surface import fit_local_quadrics, neighbourhoods
+from qreg3d.core.surface import fit_local_quadrics, neighbourhoods
 
 
 def design_rows(patches, centres):

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 from _common import require_data
 
-from qreg3d.bench import BenchConfig, benchmark, markdown_table, split_methods, stage_times
+from qreg3d.lab.bench import BenchConfig, benchmark, markdown_table, split_methods, stage_times
 
 THRESHOLD = 0.075  # 3 x the 2.5 cm voxel (1.5 x the 5 cm FPFH voxel), given to every method
 HEADER = ["correspondences", "method", "RR %", "RRE deg", "RTE cm", "mean RRE", "mean RTE cm", "mean RMSE cm",

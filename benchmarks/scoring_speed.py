@@ -11,7 +11,7 @@ import time
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from qreg3d.scoring import score_hypotheses
+from qreg3d.core.scoring import score_hypotheses
 
 
 def best_of(f, n=5):

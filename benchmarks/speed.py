@@ -110,7 +110,7 @@ def build_inputs(path, pairs, settings, K=5000):
     for label, ratio in settings:
         for j, pr in enumerate(pairs):
             if ratio is None:
-                src, tgt, c, _ = qreg3d.features.fpfh_correspondences(pr.source, pr.target, 0.05)
+                src, tgt, c, _ = qreg3d.frontend.fpfh_correspondences(pr.source, pr.target, 0.05)
                 p, q = src[c[:, 0]], tgt[c[:, 1]]
             else:
                 c, _ = correspondences_from_ground_truth(pr.source, pr.target, pr.transformation, K, ratio,
@@ -128,14 +128,14 @@ def build_inputs(path, pairs, settings, K=5000):
 
 def floor_times(inputs, case_ids, repeat: int, k: int = 50) -> dict:
     """Seconds per case of the two parts of a ``qreg`` registration that no option skips, timed alone (fastest of
-    ``repeat``): the k-neighbourhood queries of the distinct matched points of both sides (``qreg3d.surface.
+    ``repeat``): the k-neighbourhood queries of the distinct matched points of both sides (``qreg3d.core.surface.
     neighbourhoods`` in the kd-trees ``register`` builds) and the quadric fits and frames there
     (``fit_local_quadrics`` + ``local_frames``: the array-API code the torch solver shares, section 3.1).
     Returns {"queries": [s], "fits": [s]} in the order of ``case_ids``."""
     from scipy.spatial import cKDTree
 
     from qreg3d.estimators.qreg import FIT_CHUNK
-    from qreg3d.surface import fit_local_quadrics, local_frames, neighbourhoods, unique_rows
+    from qreg3d.core.surface import fit_local_quadrics, local_frames, neighbourhoods, unique_rows
 
     data = np.load(inputs, allow_pickle=False)
     out = {"queries": [], "fits": []}
@@ -162,7 +162,7 @@ def floor_times(inputs, case_ids, repeat: int, k: int = 50) -> dict:
 
 
 def recall(poses, cases, pairs, overlap):
-    from qreg3d.metrics import pose_errors
+    from qreg3d.lab.metrics import pose_errors
 
     return np.array([pose_errors(T, pairs[j].transformation, overlap[j])["rmse"] < 0.2
                      for T, (_, j) in zip(poses, cases)])
@@ -352,10 +352,10 @@ def raw_scans(limit, repeat: int = 1):
     returns the ratios for section 6."""
     import qreg3d
     from _common import require_data
-    from qreg3d.bench import DEFAULT_PROTOCOL, BenchConfig, _loader, benchmark
-    from qreg3d.features import (MAX_KEYPOINTS, MIN_FEATURE_POINTS, ORIENT_VOXELS, feature_points, fpfh,
+    from qreg3d.lab.bench import DEFAULT_PROTOCOL, BenchConfig, _loader, benchmark
+    from qreg3d.frontend import (MAX_KEYPOINTS, MIN_FEATURE_POINTS, ORIENT_VOXELS, feature_points, fpfh,
                                  keypoint_subset)
-    from qreg3d.metrics import PROTOCOLS
+    from qreg3d.lab.metrics import PROTOCOLS
 
     print(f"\n## Raw scans -> pose (bench --correspondences raw, the clouds as stored, methods interleaved per pair, "
           f"fastest of {repeat})\n")

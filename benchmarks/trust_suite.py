@@ -1,6 +1,6 @@
 """Does ``reliable`` ever vouch for a wrong pose, and is ``confidence`` calibrated?  (docs/trust.md)
 
-Runs the trust suite (:mod:`qreg3d.trust_suite`: real 3DMatch / 3DLoMatch, KITTI and bunny pairs with FPFH,
+Runs the trust suite (:mod:`qreg3d.lab.trust_suite`: real 3DMatch / 3DLoMatch, KITTI and bunny pairs with FPFH,
 GT + outlier and random matches, unrelated pairs, synthetic pairs) with ``qreg``, each case also after moving
 both clouds (random rotation + 10 m; random rotation + 1 km and x10 scale), and prints per split and group:
 false trust (wrong poses flagged reliable), the share of correct poses flagged reliable, the expected calibration
@@ -9,7 +9,7 @@ error, and whether moving the clouds changed ``reliable`` or ``confidence``.
     python benchmarks/trust_suite.py [--fit] [--methods qreg] [--no-moves] [--no-new] [--plot docs/images/trust_calibration.png]
 
 Splits: "tune" (the calibration is fitted on it), "test" (the rest of the suite) and "new" (a second real-pair
-suite of the same kind: the shared pairs reversed, other ratios and seeds; :func:`qreg3d.trust_suite.build_cases`).
+suite of the same kind: the shared pairs reversed, other ratios and seeds; :func:`qreg3d.lab.trust_suite.build_cases`).
 
 ``--fit`` refits the logistic calibration on the "tune" split, prints the constants for ``qreg3d/confidence.py``
 and reports every table with them (one pass: the same numbers as a rerun after pasting them).
@@ -22,8 +22,8 @@ import time
 import numpy as np
 from _common import DATA, markdown_table
 
-from qreg3d import confidence
-from qreg3d.trust_suite import build_cases, run_case, similarity
+from qreg3d.core import confidence
+from qreg3d.lab.trust_suite import build_cases, run_case, similarity
 
 MOVES = {"rot+10m": similarity(1, 10.0), "rot+1km x10": similarity(2, 1000.0, 10.0)}
 

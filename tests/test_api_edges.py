@@ -4,7 +4,7 @@ import pytest
 from conftest import random_rotation, wavy_surface
 
 import qreg3d
-from qreg3d.metrics import rotation_error
+from qreg3d.lab.metrics import rotation_error
 
 
 def _pair(seed=11, n=3000):
@@ -65,7 +65,7 @@ def test_readme_fpfh_recipe_gives_the_register_clouds_pose(shared_data):
 
     pair = load_fragment_pairs(shared_data / "3dmatch", voxel_size=None)[0]
     v = 0.05
-    src, tgt, corr, scores = qreg3d.features.fpfh_correspondences(pair.source, pair.target, voxel_size=v,
+    src, tgt, corr, scores = qreg3d.frontend.fpfh_correspondences(pair.source, pair.target, voxel_size=v,
                                                                   orient_radius=3 * v)
     res = qreg3d.register(voxel_downsample(pair.source, v / 2), voxel_downsample(pair.target, v / 2),
                           (src[corr[:, 0]], tgt[corr[:, 1]]), scores=scores)
@@ -102,9 +102,9 @@ def test_feature_nearest_neighbours_are_ckdtree_s_bit_for_bit(shape, monkeypatch
     """faiss proposes, float64 decides: the same indices and distances as cKDTree, exact ties included."""
     from scipy.spatial import cKDTree
 
-    from qreg3d.features import nearest_neighbours
+    from qreg3d.frontend import nearest_neighbours
 
-    monkeypatch.setattr(qreg3d.features, "_FAISS_MIN_PAIRS", 0)  # the faiss path even for these small sets
+    monkeypatch.setattr(qreg3d.frontend, "_FAISS_MIN_PAIRS", 0)  # the faiss path even for these small sets
     pytest.importorskip("faiss")
     rng = np.random.default_rng(5)
     a, b = rng.gamma(0.5, 20.0, shape), rng.gamma(0.5, 20.0, (shape[0] + 17, shape[1]))
@@ -120,7 +120,7 @@ def test_feature_nearest_neighbours_are_ckdtree_s_bit_for_bit(shape, monkeypatch
 
 def test_fpfh_at_a_keypoint_subset_is_the_full_descriptor_there():
     pytest.importorskip("open3d")
-    from qreg3d.features import fpfh, keypoint_subset
+    from qreg3d.frontend import fpfh, keypoint_subset
 
     src, _, _, _ = _pair()
     keep = keypoint_subset(len(src), 700)
@@ -132,8 +132,8 @@ def test_fpfh_at_a_keypoint_subset_is_the_full_descriptor_there():
 def test_capped_keypoints_index_the_downsampled_clouds():
     pytest.importorskip("open3d")
     src, tgt, _, R = _pair()
-    s, t, corr, _ = qreg3d.features.fpfh_correspondences(src, tgt, 0.05, max_keypoints=400)
-    full = qreg3d.features.fpfh_correspondences(src, tgt, 0.05)
+    s, t, corr, _ = qreg3d.frontend.fpfh_correspondences(src, tgt, 0.05, max_keypoints=400)
+    full = qreg3d.frontend.fpfh_correspondences(src, tgt, 0.05)
     assert len(s) > 400 and corr[:, 0].max() < len(s) and corr[:, 1].max() < len(t)
     assert 0 < len(corr) < len(full[2])
     res = qreg3d.register(s, t, (s[corr[:, 0]], t[corr[:, 1]]))
@@ -143,7 +143,7 @@ def test_capped_keypoints_index_the_downsampled_clouds():
 def test_match_clouds_is_the_front_end_of_register_clouds():
     pytest.importorskip("open3d")
     src, tgt, _, R = _pair()
-    m = qreg3d.features.match_clouds(src, tgt, 0.05)
+    m = qreg3d.frontend.match_clouds(src, tgt, 0.05)
     assert m.p.shape == m.q.shape == (len(m), 3) and m.scores.shape == (len(m),) and m.features == "fpfh"
     assert repr(m).startswith(f"Matches(fpfh, K={len(m)},")
     res = qreg3d.register(m.dense_source, m.dense_target, (m.p, m.q), scores=m.scores)
@@ -151,14 +151,14 @@ def test_match_clouds_is_the_front_end_of_register_clouds():
     np.testing.assert_array_equal(res.transformation, direct.transformation)
     assert direct.diagnostics["num_matches"] == len(m) and set(direct.timings) >= {"features", "total"}
     with pytest.raises(ValueError, match="unknown features 'shot'"):
-        qreg3d.features.match_clouds(src, tgt, 0.05, features="shot")
+        qreg3d.frontend.match_clouds(src, tgt, 0.05, features="shot")
     with pytest.raises(ValueError, match="checkpoint= is for features='learned'"):
-        qreg3d.features.match_clouds(src, tgt, 0.05, checkpoint="x.pt")
+        qreg3d.frontend.match_clouds(src, tgt, 0.05, checkpoint="x.pt")
     for bad in (0, -1.0, float("nan"), "3"):
         with pytest.raises(ValueError, match="orient_voxels must be a positive number or None"):
-            qreg3d.features.match_clouds(src, tgt, 0.05, orient_voxels=bad)
+            qreg3d.frontend.match_clouds(src, tgt, 0.05, orient_voxels=bad)
         with pytest.raises(ValueError, match="orient_radius must be a positive number or None"):
-            qreg3d.features.fpfh_correspondences(src, tgt, 0.05, orient_radius=bad)
+            qreg3d.frontend.fpfh_correspondences(src, tgt, 0.05, orient_radius=bad)
 
 
 def test_match_features_ratio_test_keeps_only_distinct_nearest_neighbours():
@@ -166,7 +166,7 @@ def test_match_features_ratio_test_keeps_only_distinct_nearest_neighbours():
     second nearest; with ``mutual`` both filters apply; no ratio (the default) is today's matching."""
     fa = np.array([[0.0, 0.0], [1.0, 0.0], [8.0, 8.0], [0.3, 0.0]])
     fb = np.array([[0.1, 0.0], [1.0, 0.45], [1.0, -0.48], [9.0, 9.0]])
-    match = qreg3d.features.match_features
+    match = qreg3d.frontend.match_features
     np.testing.assert_array_equal(match(fa, fb, mutual=False)[0], [[0, 0], [1, 1], [2, 3], [3, 0]])
     ratio, scores = match(fa, fb, mutual=False, ratio=0.9)
     np.testing.assert_array_equal(ratio, [[0, 0], [2, 3], [3, 0]])  # 1: 0.45 is not below 0.9 x 0.48
@@ -175,16 +175,16 @@ def test_match_features_ratio_test_keeps_only_distinct_nearest_neighbours():
     np.testing.assert_array_equal(match(fa, fb, ratio=0.9)[0], [[0, 0], [2, 3]])  # both filters
     for bad in (0, 1.5, -0.1, "0.9", True):
         with pytest.raises(ValueError, match=r"ratio must be a number in \(0, 1\] or None"):
-            qreg3d.features.match_features(fa, fb, ratio=bad)
+            qreg3d.frontend.match_features(fa, fb, ratio=bad)
     with pytest.raises(ValueError, match="ratio= is for features='fpfh'"):
-        qreg3d.features.match_clouds(fa, fb, 0.05, features="learned", ratio=0.9)
+        qreg3d.frontend.match_clouds(fa, fb, 0.05, features="learned", ratio=0.9)
 
 
 def test_match_features_top_k_keeps_the_k_nearest_of_each_point():
     """``top_k=2``: every point of a with its two nearest descriptors of b, nearest first (one-way only)."""
     fa = np.array([[0.0, 0.0], [1.0, 0.0], [8.0, 8.0]])
     fb = np.array([[0.1, 0.0], [1.0, 0.45], [1.0, -0.48], [9.0, 9.0]])
-    match = qreg3d.features.match_features
+    match = qreg3d.frontend.match_features
     corr, scores = match(fa, fb, mutual=False, top_k=2)
     np.testing.assert_array_equal(corr, [[0, 0], [0, 1], [1, 1], [1, 2], [2, 3], [2, 1]])
     assert scores.shape == (6,) and scores[0] > scores[1] and scores[2] > scores[3]
@@ -197,4 +197,4 @@ def test_match_features_top_k_keeps_the_k_nearest_of_each_point():
         with pytest.raises(ValueError, match="top_k must be an integer >= 1"):
             match(fa, fb, mutual=False, top_k=bad)
     with pytest.raises(ValueError, match="top_k= is for features='fpfh'"):
-        qreg3d.features.match_clouds(fa, fb, 0.05, features="learned", top_k=2)
+        qreg3d.frontend.match_clouds(fa, fb, 0.05, features="learned", top_k=2)

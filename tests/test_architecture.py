@@ -1,4 +1,6 @@
-"""The package's shape (docs/architecture.md): no import cycles, and every module says what it exports."""
+"""The package's shape (docs/architecture.md): no import cycles, at most six floors of units (the top-level modules
+and the subpackages core/, estimators/, frontend/, data/, lab/), the library never imports the lab, checks.py
+imports nothing from the package, and every module says what it exports."""
 from __future__ import annotations
 
 import ast
@@ -29,14 +31,65 @@ def _imports(name: str, path: Path) -> set[str]:
                 target = f"{base}.{node.module}" if node.module else base
             else:
                 target = node.module or ""
-            # "from . import features" imports the module qreg3d.features
-            candidates = [target] + [f"{target}.{a.name}" for a in node.names]
+            # "from . import api" imports the module qreg3d.api; "from . import __version__" the package itself
+            subs = [f"{target}.{a.name}" for a in node.names]
+            candidates = [s for s in subs if s in MODULES]
+            if len(candidates) < len(subs):
+                candidates.append(target)
         elif isinstance(node, ast.Import):
             candidates = [a.name for a in node.names]
         else:
             continue
         out.update(c for c in candidates if c in MODULES and c != name)
     return out
+
+
+# Old module paths kept for one release (re-exports of the moved modules; tests/test_shims.py).
+SHIMS = {"qreg3d.features", "qreg3d.bench", "qreg3d.train", "qreg3d.torch_solver", "qreg3d.learned"}
+APPS = {"qreg3d.cli"}  # the command line sits above both the library and the lab
+MAX_FLOORS = 6
+
+
+def _unit(name: str) -> str:
+    """qreg3d.core.scoring -> qreg3d.core; qreg3d.api -> qreg3d.api; qreg3d -> qreg3d."""
+    parts = name.split(".")
+    if len(parts) > 2 or (len(parts) == 2 and (PACKAGE / parts[1]).is_dir()):
+        return ".".join(parts[:2])
+    return name
+
+
+def _unit_graph() -> dict[str, set[str]]:
+    graph: dict[str, set[str]] = {}
+    for name, path in MODULES.items():
+        if name in SHIMS:
+            continue
+        deps = {_unit(d) for d in _imports(name, path) if d not in SHIMS}
+        graph.setdefault(_unit(name), set()).update(deps - {_unit(name)})
+    return graph
+
+
+def test_at_most_six_floors_of_units_and_no_unit_cycle():
+    graph, floor = _unit_graph(), {}
+
+    def height(u, seen=()):
+        assert u not in seen, "unit cycle: " + " -> ".join((*seen, u))
+        if u not in floor:
+            floor[u] = 1 + max((height(d, (*seen, u)) for d in graph.get(u, ())), default=-1)
+        return floor[u]
+
+    for u in sorted(graph):
+        height(u)
+    assert max(floor.values()) + 1 <= MAX_FLOORS, sorted(floor.items(), key=lambda kv: kv[1])
+
+
+def test_the_library_never_imports_the_lab():
+    bad = sorted((n, d) for n, p in MODULES.items() if _unit(n) != "qreg3d.lab" and n not in SHIMS | APPS
+                 for d in _imports(n, p) if _unit(d) == "qreg3d.lab")
+    assert not bad, f"library modules importing the lab: {bad}"
+
+
+def test_checks_is_the_ground_floor():
+    assert not _imports("qreg3d.checks", MODULES["qreg3d.checks"])
 
 
 def test_the_import_graph_has_no_cycle():
@@ -69,7 +122,7 @@ def test_every_module_declares_all_and_its_names_exist(name):
     declared = [n for n in tree.body if isinstance(n, ast.Assign)
                 and any(getattr(t, "id", None) == "__all__" for t in n.targets)]
     assert declared, f"{name} has no __all__"
-    if name.startswith("qreg3d.learned") or name in ("qreg3d.train", "qreg3d.torch_solver"):
+    if name.startswith("qreg3d.frontend.learned") or name in ("qreg3d.lab.train", "qreg3d.core.torch_solver"):
         pytest.importorskip("torch")
     module = importlib.import_module(name)
     missing = [n for n in module.__all__ if not hasattr(module, n)]

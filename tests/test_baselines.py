@@ -13,7 +13,7 @@ from qreg3d.estimators.classic import ICP, WeightedKabsch
 from qreg3d.estimators.kiss_matcher import KISSMatcherEstimator, kiss_matcher_register_clouds
 from qreg3d.estimators.open3d_ransac import EDGE_LENGTH_RATIO, Open3DRANSAC
 from qreg3d.estimators.ransac import RANSAC, RL
-from qreg3d.metrics import rotation_error
+from qreg3d.lab.metrics import rotation_error
 
 BASELINES = {
     "ransac": RANSAC("ransac"),

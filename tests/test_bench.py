@@ -4,8 +4,8 @@ import json
 
 import pytest
 
-import qreg3d.bench as bench
-from qreg3d.bench import BenchConfig, benchmark, parse_method_spec, run, split_methods
+import qreg3d.lab.bench as bench
+from qreg3d.lab.bench import BenchConfig, benchmark, parse_method_spec, run, split_methods
 
 
 def config(tmp_path, **kw):

@@ -100,7 +100,7 @@ def test_register_learned_without_torch_names_the_extra(tmp_path, capsys, monkey
     pts = wavy_surface(np.random.default_rng(0), 500)
     write_points(tmp_path / "s.npy", pts)
     monkeypatch.setitem(sys.modules, "torch", None)  # as if torch were not installed
-    for name in [m for m in sys.modules if m == "qreg3d.learned" or m.startswith("qreg3d.learned.")]:
+    for name in [m for m in sys.modules if m == "qreg3d.frontend.learned" or m.startswith("qreg3d.frontend.learned.")]:
         monkeypatch.delitem(sys.modules, name)  # the package and its modules, as if never imported
     assert main(["register", str(tmp_path / "s.npy"), str(tmp_path / "s.npy"), "--voxel-size", "0.05",
                  "--features", "learned"]) == 2

@@ -10,8 +10,8 @@ import pytest
 
 import qreg3d
 import qreg3d.cli as cli
-from qreg3d.bench import BenchConfig
-from qreg3d.bench import run as bench_run
+from qreg3d.lab.bench import BenchConfig
+from qreg3d.lab.bench import run as bench_run
 from qreg3d.cli import main
 from qreg3d.estimators import ESTIMATORS, describe, methods, required_options
 
@@ -236,7 +236,7 @@ def test_bench_records_without_settings_are_not_resumed(tmp_path, capsys):
 
 
 def test_bench_settings_file_normalises_paths_and_unused_options(tmp_path, monkeypatch):
-    from qreg3d.bench import result_config
+    from qreg3d.lab.bench import result_config
 
     monkeypatch.chdir(tmp_path)
     (tmp_path / "data").mkdir()
@@ -250,9 +250,9 @@ def test_bench_settings_file_normalises_paths_and_unused_options(tmp_path, monke
 
 
 def test_bench_options_that_would_be_ignored_are_errors(monkeypatch, capsys):
-    import qreg3d.bench
+    import qreg3d.lab.bench
 
-    monkeypatch.setattr(qreg3d.bench, "run", lambda cfg: pytest.fail("bench ran"))
+    monkeypatch.setattr(qreg3d.lab.bench, "run", lambda cfg: pytest.fail("bench ran"))
     assert main(["bench", "--dataset", "3dmatch", "--correspondences", "fpfh", "--inlier-ratio", "0.1"]) == 2
     one_line_error(capsys, "--inlier-ratio: only with --correspondences gt-outliers")
     assert main(["bench", "--dataset", "3dmatch", "--feature-voxel", "0.05"]) == 2
@@ -304,10 +304,10 @@ def test_version(capsys, monkeypatch):
 
 def test_train_goes_through_the_checked_parser(tmp_path, monkeypatch):
     pytest.importorskip("torch")
-    import qreg3d.train
+    import qreg3d.lab.train
 
     seen = {}
-    monkeypatch.setattr(qreg3d.train, "train", lambda cfg, out, resume: seen.update(cfg=cfg, out=out, resume=resume))
+    monkeypatch.setattr(qreg3d.lab.train, "train", lambda cfg, out, resume: seen.update(cfg=cfg, out=out, resume=resume))
     config = Path(__file__).resolve().parents[1] / "configs" / "matcher_base.json"
     assert main(["train", "--config", str(config), "--steps", "2", "--seed", "7",
                  "--out", str(tmp_path / "run"), "--resume"]) == 0
@@ -320,7 +320,7 @@ def test_train_without_torch_names_the_extra(tmp_path, monkeypatch, capsys):
     import sys
 
     monkeypatch.setitem(sys.modules, "torch", None)
-    monkeypatch.delitem(sys.modules, "qreg3d.train", raising=False)
+    monkeypatch.delitem(sys.modules, "qreg3d.lab.train", raising=False)
     assert main(["train", "--out", str(tmp_path / "run")]) == 2
     one_line_error(capsys, "qreg3d train: error: needs torch")
     assert main(["train", "--help"]) == 0  # the help needs no torch
@@ -328,7 +328,7 @@ def test_train_without_torch_names_the_extra(tmp_path, monkeypatch, capsys):
 
 def test_train_config_keys_are_checked_by_name(tmp_path, capsys):
     pytest.importorskip("torch")
-    from qreg3d.train import TrainConfig, load_config
+    from qreg3d.lab.train import TrainConfig, load_config
 
     for text, words in [('{"steps": 5, "lamda_pose": 1}', "unknown key(s) 'lamda_pose'"),
                         ('{"data": {"reel": true}}', ".data: unknown key(s) 'reel'"),

@@ -10,9 +10,9 @@ from conftest import wavy_surface
 
 xs = pytest.importorskip("array_api_strict")
 
-from qreg3d.hypotheses import PROPER_SIGNS, consistent_spectra, distinct_spectrum, hypotheses_from_frames  # noqa: E402
-from qreg3d.refine import kabsch  # noqa: E402
-from qreg3d.surface import (curvature_frames, fit_local_quadrics, local_frames, neighbourhoods,  # noqa: E402
+from qreg3d.core.hypotheses import PROPER_SIGNS, consistent_spectra, distinct_spectrum, hypotheses_from_frames  # noqa: E402
+from qreg3d.core.refine import kabsch  # noqa: E402
+from qreg3d.core.surface import (curvature_frames, fit_local_quadrics, local_frames, neighbourhoods,  # noqa: E402
                             orient_axes_by_moments, pca_frames)
 
 

@@ -6,11 +6,11 @@ from pathlib import Path
 
 import pytest
 
-import qreg3d.bench as bench
-import qreg3d.executors as executors
+import qreg3d.lab.bench as bench
+import qreg3d.lab.executors as executors
 from qreg3d import cli
-from qreg3d.bench import BenchConfig, run
-from qreg3d.executors import check_executor, write_outputs
+from qreg3d.lab.bench import BenchConfig, run
+from qreg3d.lab.executors import check_executor, write_outputs
 
 pytest.importorskip("distributed", reason="needs the dask extra: pip install 'qreg3d[dask]'")
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from qreg3d.checks import as_points
-from qreg3d.descriptors import orient_normals_by_curvature
+from qreg3d.frontend.descriptors import orient_normals_by_curvature
 from qreg3d.preprocess import voxel_downsample
 
 
@@ -79,7 +79,7 @@ def test_orientation_never_lists_the_pairs_of_a_dense_cloud(monkeypatch):
     # a radius spanning the whole cloud: N^2 / 2 pairs; the sample sends it to the capped k-NN path instead
     from scipy.spatial import cKDTree
 
-    import qreg3d.descriptors as descriptors
+    import qreg3d.frontend.descriptors as descriptors
 
     class NoPairs(cKDTree):
         def query_pairs(self, *args, **kwargs):
@@ -95,15 +95,15 @@ def test_orientation_never_lists_the_pairs_of_a_dense_cloud(monkeypatch):
                                            (np.ones((5, 33)), np.ones((5, 32)), r"\(5, 33\) and \(5, 32\)"),
                                            (np.ones(33), np.ones((5, 33)), "must be")])
 def test_match_features_names_bad_descriptors(fa, fb, match):
-    from qreg3d.features import match_features
+    from qreg3d.frontend import match_features
 
     with pytest.raises(ValueError, match=match):
         match_features(fa, fb)
 
 
 def test_point_pair_features_keep_the_bits_of_the_summed_form():
-    pytest.importorskip("torch", reason="qreg3d.learned needs the torch extra")
-    from qreg3d.learned.inputs import point_pair_features
+    pytest.importorskip("torch", reason="qreg3d.frontend.learned needs the torch extra")
+    from qreg3d.frontend.learned.inputs import point_pair_features
 
     rng = np.random.default_rng(1)
     points, normals = _bumpy_surface(300, seed=2)

@@ -7,7 +7,7 @@ import pytest
 from conftest import random_rotation, wavy_surface
 
 from qreg3d import cli
-from qreg3d.bench import BenchConfig, run
+from qreg3d.lab.bench import BenchConfig, run
 from qreg3d.data import DATASETS, PointCloudIOError
 from qreg3d.data.geotransformer import GeoTransformerFileError, load_geotransformer_output, read_output_file
 

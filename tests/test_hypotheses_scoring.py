@@ -3,10 +3,10 @@ import numpy as np
 import pytest
 from conftest import random_rotation, wavy_surface
 
-from qreg3d.hypotheses import PROPER_SIGNS, consistent_spectra, hypotheses_from_frames
-from qreg3d.refine import kabsch, local_optimisation, point_to_plane_step
-from qreg3d.scoring import score_hypotheses, squared_residuals
-from qreg3d.surface import fit_local_quadrics, local_frames, neighbourhoods
+from qreg3d.core.hypotheses import PROPER_SIGNS, consistent_spectra, hypotheses_from_frames
+from qreg3d.core.refine import kabsch, local_optimisation, point_to_plane_step
+from qreg3d.core.scoring import score_hypotheses, squared_residuals
+from qreg3d.core.surface import fit_local_quadrics, local_frames, neighbourhoods
 
 
 def frames_at(X, idx, k=50):
@@ -78,7 +78,7 @@ def test_scoring_weights_change_the_winner():
 
 
 def test_scoring_is_chunked_consistently(monkeypatch):
-    import qreg3d.scoring as scoring
+    import qreg3d.core.scoring as scoring
 
     rng = np.random.default_rng(12)
     p, q, R, t, _ = corrupted_matches(rng)
@@ -131,7 +131,7 @@ def test_local_optimisation_improves_a_rough_pose_and_never_loses_support():
 
 
 def test_sequential_scoring_finds_the_exhaustive_best_and_counts_survivors_exactly():
-    import qreg3d.scoring as scoring
+    import qreg3d.core.scoring as scoring
 
     rng = np.random.default_rng(16)
     p, q, R, t, _ = corrupted_matches(rng, K=4000, inlier_ratio=0.05, noise=0.002)
@@ -149,7 +149,7 @@ def test_sequential_scoring_finds_the_exhaustive_best_and_counts_survivors_exact
 
 
 def test_batched_refits_equal_one_refit_per_start():
-    from qreg3d.refine import _refit_shrinking
+    from qreg3d.core.refine import _refit_shrinking
 
     rng = np.random.default_rng(17)
     p, q, R, t, _ = corrupted_matches(rng, K=800, inlier_ratio=0.3)
@@ -173,7 +173,7 @@ def test_anchored_refinement_recovers_the_exact_rotation_about_a_true_anchor():
     # Issue 12 / docs/quality.md: a one-point hypothesis from a true match has the right translation at its anchor
     # but a rotation 10-30 deg off; re-solving the rotation about the anchor from the length-consistent matches
     # inside the distance-scaled radius must reach the exact pose on noise-free data with 90 % outliers.
-    from qreg3d.refine import anchored_refinement
+    from qreg3d.core.refine import anchored_refinement
     rng = np.random.default_rng(3)
     n_true, K = 60, 600
     p = rng.uniform(-1.5, 1.5, size=(K, 3))
@@ -196,7 +196,7 @@ def test_anchored_refinement_recovers_the_exact_rotation_about_a_true_anchor():
 
 
 def test_anchored_starts_keep_the_default_lo_when_off_and_recover_a_rough_anchor():
-    from qreg3d.refine import LocalOptimisationOptions, multi_start_local_optimisation
+    from qreg3d.core.refine import LocalOptimisationOptions, multi_start_local_optimisation
     rng = np.random.default_rng(4)
     K, n_true = 2000, 30
     p = rng.uniform(-1.5, 1.5, size=(K, 3))

@@ -1,4 +1,4 @@
-"""Learned matcher (qreg3d.learned, qreg3d.train): invariance, shapes, losses, L_pose gradients, training + resume."""
+"""Learned matcher (qreg3d.frontend.learned, qreg3d.lab.train): invariance, shapes, losses, L_pose gradients, training + resume."""
 import json
 import re
 
@@ -8,7 +8,7 @@ from scipy.spatial import cKDTree
 
 torch = pytest.importorskip("torch")
 
-from qreg3d.learned import (DEFAULT_CHECKPOINT, Matcher, geometry, learned_correspondences, matcher_losses,  # noqa: E402
+from qreg3d.frontend.learned import (DEFAULT_CHECKPOINT, Matcher, geometry, learned_correspondences, matcher_losses,  # noqa: E402
                             pose_loss_term)
 
 
@@ -86,7 +86,7 @@ def test_match_shapes_losses_and_pose_gradients():
 
 
 def test_smoke_training_and_resume(tmp_path, capsys):
-    from qreg3d.train import main
+    from qreg3d.lab.train import main
 
     cfg = {"name": "smoke", "steps": 3, "lambda_pose": 0.5, "pose_start": 0, "pose_num": 16,
            "data": {"synthetic_room": 1, "real": False}, "num_source": 64, "num_target": 96,
@@ -122,7 +122,7 @@ def test_learned_correspondences_committed_checkpoint():
 
 
 def test_fragment_views_ground_truth_maps_source_onto_target():
-    from qreg3d.train import fragment_views
+    from qreg3d.lab.train import fragment_views
 
     pts = np.random.default_rng(0).uniform(-1, 1, size=(2000, 3))
     for name, src, tgt, T in fragment_views("scene/0", pts, 3, np.random.default_rng(1), noise=0.0):
@@ -134,7 +134,7 @@ def test_fragment_views_ground_truth_maps_source_onto_target():
 
 
 def test_fpfh_with_oriented_normals_is_rotation_invariant():
-    from qreg3d.learned import fpfh_histograms
+    from qreg3d.frontend.learned import fpfh_histograms
 
     pts = _surface(1500)
     R, t = _rotation(5), np.array([1.0, 2.0, -0.5])
@@ -144,7 +144,7 @@ def test_fpfh_with_oriented_normals_is_rotation_invariant():
 
 
 def test_bad_checkpoints_are_named(tmp_path):
-    from qreg3d.learned import load_matcher
+    from qreg3d.frontend.learned import load_matcher
 
     with pytest.raises(FileNotFoundError, match="not found"):
         load_matcher(tmp_path / "missing.pt")
@@ -190,14 +190,14 @@ def test_pose_loss_restricted_to_a_subset():
     (np.zeros((5, 3)), np.zeros((5, 3)), -1.0, "radius"),
 ])
 def test_orient_normals_bad_input_is_named(points, normals, radius, match):
-    from qreg3d.features import orient_normals_by_curvature
+    from qreg3d.frontend import orient_normals_by_curvature
 
     with pytest.raises(ValueError, match=match):
         orient_normals_by_curvature(points, normals, radius)
 
 
 def test_fpfh_rejects_empty_or_negative_radii():
-    from qreg3d.features import fpfh
+    from qreg3d.frontend import fpfh
 
     for bad in ([], [0.1, -0.2]):
         with pytest.raises(ValueError, match="feature_radius"):
@@ -217,9 +217,9 @@ def test_inference_matching_skips_the_soft_points_and_nothing_else():
 
 
 def test_the_split_package_keeps_its_public_names():
-    import qreg3d.learned as learned
-    from qreg3d.learned import checkpoint, inference, inputs, losses, network
-    from qreg3d.surface import neighbourhoods, pca_frames
+    import qreg3d.frontend.learned as learned
+    from qreg3d.frontend.learned import checkpoint, inference, inputs, losses, network
+    from qreg3d.core.surface import neighbourhoods, pca_frames
 
     assert learned.load_matcher is checkpoint.load_matcher and learned.Matcher is network.Matcher
     assert learned.match is inference.match and learned.pose_loss_term is losses.pose_loss_term
@@ -233,8 +233,8 @@ def test_keypoint_cap_describes_and_matches_a_strided_subset():
     """The learned front end's cap: the geometry computes histograms at the described keypoints only (the same
     rows as the full call's), their descriptors are the full geometry's there, and the matches index the
     downsampled clouds through the subset."""
-    from qreg3d.descriptors import keypoint_subset
-    from qreg3d.learned import match
+    from qreg3d.frontend.descriptors import keypoint_subset
+    from qreg3d.frontend.learned import match
 
     torch.manual_seed(0)
     model = Matcher().eval()
@@ -261,12 +261,12 @@ def test_bad_keypoint_caps_are_named(cap):
 
     src, tgt, _ = _toy_pair()
     with pytest.raises(ValueError, match="max_keypoints"):
-        qreg3d.features.match_clouds(src, tgt, 0.05, max_keypoints=cap)
+        qreg3d.frontend.match_clouds(src, tgt, 0.05, max_keypoints=cap)
 
 
 @pytest.mark.parametrize("cap", [0, -3, True, 2.5])
 def test_bad_keypoint_caps_are_named_by_every_front_end(cap):
-    from qreg3d.features import fpfh_correspondences
+    from qreg3d.frontend import fpfh_correspondences
 
     src, tgt, _ = _toy_pair()
     with pytest.raises(ValueError, match="max_keypoints"):
@@ -278,7 +278,7 @@ def test_bad_keypoint_caps_are_named_by_every_front_end(cap):
 @pytest.mark.parametrize("described, words", [([10**6], "lie in [0, 1200)"), ([-1], "lie in [0, 1200)"),
                                               ([1.5], "integer point indices"), ([[1, 2]], "1-D")])
 def test_bad_described_keypoints_are_named(described, words):
-    from qreg3d.descriptors import fpfh
+    from qreg3d.frontend.descriptors import fpfh
 
     src, _, _ = _toy_pair()
     with pytest.raises(ValueError, match="described.*" + re.escape(words)):

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from qreg3d.data.pairs import BenchPair
-from qreg3d.metrics import (PROTOCOLS, consecutive_pair, correspondence_rmse, feature_match_recall, gt_info_rmse,
+from qreg3d.lab.metrics import (PROTOCOLS, consecutive_pair, correspondence_rmse, feature_match_recall, gt_info_rmse,
                             inlier_ratio, modified_chamfer_distance, pose_errors, rotation_error, summarize,
                             translation_error, valid_pairs)
 

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import qreg3d
-from qreg3d.bench import BenchConfig, benchmark
+from qreg3d.lab.bench import BenchConfig, benchmark
 from qreg3d.data.depth import scan_pair
 from qreg3d.estimators import get_estimator
 from qreg3d.estimators.open3d_feature_ransac import Open3DFeatureRANSACOptions, open3d_feature_ransac

@@ -4,7 +4,7 @@ import pytest
 
 import qreg3d
 from qreg3d.data.synthetic import correspondences_from_ground_truth, scan_pair
-from qreg3d.metrics import pose_errors
+from qreg3d.lab.metrics import pose_errors
 
 
 @pytest.mark.parametrize("kind, overlap, seed", [("room", 0.5, 0), ("room", 0.3, 1), ("objects", 0.6, 2)])
@@ -48,7 +48,7 @@ def test_fpfh_correspondences_on_a_real_pair(shared_data):
     from qreg3d.data.threedmatch import load_fragment_pairs
 
     pair = next(p for p in load_fragment_pairs(shared_data / "3dmatch") if p.name.endswith("/0-6"))
-    src, tgt, corr, scores = qreg3d.features.fpfh_correspondences(pair.source, pair.target, 0.05)
+    src, tgt, corr, scores = qreg3d.frontend.fpfh_correspondences(pair.source, pair.target, 0.05)
     assert corr.dtype == np.int64 and corr.shape[1] == 2 and len(corr) == len(scores) > 500
     assert corr[:, 0].max() < len(src) and corr[:, 1].max() < len(tgt)
     assert ((0 < scores) & (scores <= 1)).all()
@@ -63,7 +63,7 @@ def test_wrong_fpfh_pose_is_flagged(shared_data):
     from qreg3d.data.threedmatch import load_fragment_pairs
 
     pair = next(p for p in load_fragment_pairs(shared_data / "3dmatch") if p.name.endswith("/0-34"))
-    src, tgt, corr, _ = qreg3d.features.fpfh_correspondences(pair.source, pair.target, 0.05)
+    src, tgt, corr, _ = qreg3d.frontend.fpfh_correspondences(pair.source, pair.target, 0.05)
     res = qreg3d.register(pair.source, pair.target, (src[corr[:, 0]], tgt[corr[:, 1]]), inlier_threshold=0.075)
     assert pose_errors(res.transformation, pair.transformation, pair.source)["rmse"] > 0.2
     assert not res.reliable and "low confidence" in res.message and res.confidence < 0.5

@@ -8,7 +8,7 @@ import pytest
 from conftest import random_rotation, wavy_surface
 
 import qreg3d
-from qreg3d.metrics import rotation_error
+from qreg3d.lab.metrics import rotation_error
 
 
 @pytest.fixture(scope="module")

@@ -6,7 +6,7 @@ from html.parser import HTMLParser
 import numpy as np
 import pytest
 
-from qreg3d import metrics, report
+from qreg3d.lab import metrics, report
 from qreg3d.cli import main
 from qreg3d.data import BenchPair
 

@@ -170,7 +170,7 @@ def test_cli_bench_refuses_evil_metadata(tmp_path, marker, capsys, dataset, make
 def test_register_clouds_learned_checkpoint(tmp_path, marker):
     torch = pytest.importorskip("torch")
     from qreg3d import register_clouds
-    from qreg3d.learned import Matcher
+    from qreg3d.frontend.learned import Matcher
 
     f = tmp_path / "evil.pt"
     torch.save({"state_dict": Matcher().state_dict(), "config": {"k": 32}, "extra": Evil(marker)}, f)
@@ -201,7 +201,7 @@ def test_train_resume_refuses_evil_last_pt(tmp_path, marker, capsys, entry):
     if entry == "cli":
         code, err = _cli(["train", *argv], capsys)
     else:
-        from qreg3d.train import main
+        from qreg3d.lab.train import main
 
         code, err = main(argv), capsys.readouterr().err
     assert code == 2 and str(out / "last.pt") in err and "refuses to load posix.system" in err
@@ -210,7 +210,7 @@ def test_train_resume_refuses_evil_last_pt(tmp_path, marker, capsys, entry):
 @pytest.mark.torch
 def test_train_resume_from_a_foreign_checkpoint_is_named(tmp_path):
     torch = pytest.importorskip("torch")
-    from qreg3d.train import main
+    from qreg3d.lab.train import main
 
     out = tmp_path / "run"
     out.mkdir()
@@ -221,7 +221,7 @@ def test_train_resume_from_a_foreign_checkpoint_is_named(tmp_path):
 @pytest.mark.torch
 def test_training_cache_is_not_unpickled(tmp_path, marker):
     pytest.importorskip("torch")
-    from qreg3d.train import _data_key, load_config, load_training_data
+    from qreg3d.lab.train import _data_key, load_config, load_training_data
 
     cfg = load_config(_tiny_config(tmp_path))
     cache = tmp_path / "cache"
@@ -252,7 +252,7 @@ def test_training_cache_is_not_unpickled(tmp_path, marker):
 @pytest.mark.torch
 def test_committed_checkpoints_load_with_weights_only():
     torch = pytest.importorskip("torch")
-    from qreg3d.learned import CHECKPOINT_DIR, load_matcher
+    from qreg3d.frontend.learned import CHECKPOINT_DIR, load_matcher
 
     files = sorted(CHECKPOINT_DIR.glob("matcher_*.pt"))
     assert files

@@ -9,7 +9,7 @@ import qreg3d
 from qreg3d.data.synthetic import correspondences_from_ground_truth, scan_pair
 from qreg3d.estimators.sc2pcr import (SC2PCR, SC2PCROptions, compatibility_matrix, pick_seeds,
                                       second_order_compatibility)
-from qreg3d.metrics import rotation_error
+from qreg3d.lab.metrics import rotation_error
 
 
 @pytest.fixture(autouse=True)

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 from conftest import random_rotation, wavy_surface
 
-from qreg3d.surface import fit_local_quadrics, local_frames, neighbourhoods, orient_axes_by_moments, unique_rows
+from qreg3d.core.surface import fit_local_quadrics, local_frames, neighbourhoods, orient_axes_by_moments, unique_rows
 
 
 def patch_around(points, i, k=50):
@@ -167,7 +167,7 @@ def test_frames_are_equivariant_to_moving_rotating_and_scaling():
 
 
 def test_fit_in_blocks_gives_the_numbers_of_one_batch(monkeypatch):
-    import qreg3d.surface as surface
+    import qreg3d.core.surface as surface
 
     rng = np.random.default_rng(8)
     X = wavy_surface(rng, 3000, noise=0.002)

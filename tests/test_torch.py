@@ -1,4 +1,4 @@
-"""Differentiable Q-REG (qreg3d.torch_solver): same math as the numpy path, stable gradients, eq. 9-10 losses."""
+"""Differentiable Q-REG (qreg3d.core.torch_solver): same math as the numpy path, stable gradients, eq. 9-10 losses."""
 import pytest
 
 torch = pytest.importorskip("torch")
@@ -7,9 +7,9 @@ import numpy as np  # noqa: E402
 from conftest import random_rotation, wavy_surface  # noqa: E402
 from torch.autograd import gradcheck  # noqa: E402
 
-from qreg3d.hypotheses import PROPER_SIGNS, hypotheses_from_frames  # noqa: E402
-from qreg3d.surface import fit_local_quadrics, local_frames, neighbourhoods  # noqa: E402
-from qreg3d.torch_solver import one_point_poses, pose_loss, pose_rmse, stable_eigh  # noqa: E402
+from qreg3d.core.hypotheses import PROPER_SIGNS, hypotheses_from_frames  # noqa: E402
+from qreg3d.core.surface import fit_local_quadrics, local_frames, neighbourhoods  # noqa: E402
+from qreg3d.core.torch_solver import one_point_poses, pose_loss, pose_rmse, stable_eigh  # noqa: E402
 
 T64 = torch.float64
 

@@ -4,11 +4,11 @@ import pytest
 from helpers import random_rotation, wavy_surface
 
 import qreg3d
-import qreg3d.trust_suite
-from qreg3d.metrics import rotation_error
-from qreg3d.confidence import (RELIABLE_CONFIDENCE, assess_pose, chance_inlier_probability,
+import qreg3d.lab.trust_suite
+from qreg3d.lab.metrics import rotation_error
+from qreg3d.core.confidence import (RELIABLE_CONFIDENCE, assess_pose, chance_inlier_probability,
                                runner_up_support, spread_count)
-from qreg3d.trust_suite import build_cases, run_case, similarity
+from qreg3d.lab.trust_suite import build_cases, run_case, similarity
 
 MOVES = [similarity(1, 10.0), similarity(2, 1000.0), similarity(3, 1000.0, 10.0), similarity(4, 0.0, 0.01)]
 
@@ -45,7 +45,7 @@ def test_random_matches_are_never_reliable():
 @pytest.mark.parametrize("move", range(len(MOVES)))
 def test_trust_is_invariant_to_moving_rotating_and_scaling_both_clouds(move):
     src, tgt, corr, _ = _easy_pair(seed=9, ratio=0.02, K=2000)
-    case = qreg3d.trust_suite.TrustCase("easy", "synthetic", "tune", src, tgt, src[corr[:, 0]], tgt[corr[:, 1]],
+    case = qreg3d.lab.trust_suite.TrustCase("easy", "synthetic", "tune", src, tgt, src[corr[:, 0]], tgt[corr[:, 1]],
                                         None)
     a, b = run_case(case), run_case(case, transform=MOVES[move])
     assert a["reliable"] == b["reliable"]
@@ -116,7 +116,7 @@ def test_trust_suite_synthetic_and_real(shared_data):
 
 
 def test_chance_probability_counts_repeated_matches_like_distinct_ones():
-    from qreg3d.confidence import chance_inlier_probability
+    from qreg3d.core.confidence import chance_inlier_probability
 
     rng = np.random.default_rng(8)
     q = rng.uniform(0, 1, (300, 3))
@@ -148,7 +148,7 @@ def test_trust_suite_builds_a_second_real_pair_suite(shared_data):
 
 def test_confidence_grows_with_spread_support_and_drops_on_a_plane():
     """The calibration's inputs: more independent inliers raise confidence, all inliers on one plane lower it."""
-    from qreg3d.confidence import calibrated_confidence
+    from qreg3d.core.confidence import calibrated_confidence
 
     assert calibrated_confidence(-5.0, 0.3, 20, 10) > calibrated_confidence(-5.0, 0.3, 10, 10)
     assert calibrated_confidence(-5.0, 0.3, 20, 15) > calibrated_confidence(-5.0, 0.3, 20, 5)

@@ -5,8 +5,8 @@ from helpers import random_rotation
 
 import qreg3d
 from qreg3d.data.synthetic import correspondences_from_ground_truth, scan_pair
-from qreg3d.hypotheses import PAIR_SIGNS, hypotheses_from_oriented_pairs, oriented_pair_consistency
-from qreg3d.metrics import rotation_error
+from qreg3d.core.hypotheses import PAIR_SIGNS, hypotheses_from_oriented_pairs, oriented_pair_consistency
+from qreg3d.lab.metrics import rotation_error
 
 
 def unit(v):

@@ -4,7 +4,7 @@ import pytest
 from conftest import random_rotation, wavy_surface
 
 import qreg3d
-from qreg3d.surface import curvature_frames, neighbourhoods, pca_frames
+from qreg3d.core.surface import curvature_frames, neighbourhoods, pca_frames
 
 
 def _pair(seed=40, n=20000, K=1500, n_true=150):
@@ -69,7 +69,7 @@ def test_lgr_uses_groups_and_needs_them():
 def test_register_clouds_from_raw_scans():
     pytest.importorskip("open3d")
     from qreg3d.data.synthetic import scan_pair
-    from qreg3d.metrics import pose_errors
+    from qreg3d.lab.metrics import pose_errors
 
     pair = scan_pair("room", overlap=0.7, seed=4)
     res = qreg3d.register_clouds(pair.source, pair.target, voxel_size=0.05)
@@ -100,8 +100,8 @@ def test_front_end_bad_input_is_named():
     with pytest.raises(ValueError, match="source: 0 point"):
         qreg3d.register_clouds(np.zeros((0, 3)), pair.target, voxel_size=0.05)
     with pytest.raises(ValueError, match="NaN"):
-        qreg3d.features.fpfh_correspondences(np.full((100, 3), np.nan), pair.target, 0.05)
+        qreg3d.frontend.fpfh_correspondences(np.full((100, 3), np.nan), pair.target, 0.05)
     with pytest.raises(ValueError, match="voxel size too large"):
-        qreg3d.features.fpfh_correspondences(pair.source, pair.target, 100.0)
+        qreg3d.frontend.fpfh_correspondences(pair.source, pair.target, 100.0)
     with pytest.raises(ValueError, match="expected shape"):
         qreg3d.register_clouds(pair.source[:, :2], pair.target, voxel_size=0.05)

@@ -195,10 +195,10 @@ def test_cli_view_serves_until_stopped(tmp_path):
 
 def test_bench_view_serves_one_pair_of_a_dataset():
     pytest.importorskip("viser", reason="viewer extra not installed: pip install 'qreg3d[viewer]'")
-    from qreg3d.bench import BenchConfig, view_pair
+    from qreg3d.lab.bench import BenchConfig, view_pair
 
     cfg = BenchConfig(dataset="synthetic-indoor", root=None, methods=["q"], num_correspondences=500, inlier_ratio=0.2)
-    server = view_pair(cfg, "0", port=0, block=False)
+    server = viewer.serve(**view_pair(cfg, "0"), port=0, block=False)
     try:
         html = urllib.request.urlopen(f"http://127.0.0.1:{server.get_port()}", timeout=10).read().decode()
         assert "<html" in html.lower()

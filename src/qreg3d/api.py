@@ -1,5 +1,5 @@
 """``qreg3d.register`` (correspondences -> pose) and ``qreg3d.register_clouds`` (raw scans -> pose): the whole
-path in one screen each; the checks live in :mod:`qreg3d.checks`, the front end in :mod:`qreg3d.features`."""
+path in one screen each; the checks live in :mod:`qreg3d.checks`, the front end in :mod:`qreg3d.frontend.clouds`."""
 from __future__ import annotations
 
 import dataclasses
@@ -10,11 +10,11 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .checks import as_points, check_scores, correspondence_points, integer, real_number
-from .confidence import RELIABLE_CONFIDENCE, assess_pose, match_normals
+from .core.confidence import RELIABLE_CONFIDENCE, assess_pose, match_normals
 from .estimators import Problem, get_estimator
-from .features import ORIENT_VOXELS, match_clouds
+from .frontend.clouds import ORIENT_VOXELS, match_clouds
 from .preprocess import median_spacing
-from .scoring import squared_residuals
+from .core.scoring import squared_residuals
 
 __all__ = ["THRESHOLD_SPACINGS", "RegistrationResult", "register", "register_clouds"]
 
@@ -31,11 +31,11 @@ class RegistrationResult:
         num_inliers: n.  fitness: n / K.  inlier_rmse: RMS residual of the inliers (0 when n = 0).
         num_hypotheses: hypotheses actually scored.  timings: stage name -> seconds (incl. "total").
         method: estimator name.  inlier_threshold: the threshold used (given, or the default rule).
-        confidence: calibrated probability in [0, 1] that the pose is right (:mod:`qreg3d.confidence`;
+        confidence: calibrated probability in [0, 1] that the pose is right (:mod:`qreg3d.core.confidence`;
             calibration in docs/trust.md).  reliable: ``confidence >= RELIABLE_CONFIDENCE`` (0.9) and no
             concern raised by the estimator; when False, ``message`` says why.
         diagnostics: estimator-specific counts (e.g. how many correspondences each filter dropped) and
-            ``"trust"``: the evidence behind ``confidence`` (:class:`qreg3d.confidence.Trust`).
+            ``"trust"``: the evidence behind ``confidence`` (:class:`qreg3d.core.confidence.Trust`).
     """
 
     transformation: np.ndarray
@@ -182,14 +182,14 @@ def register_clouds(source, target, *, voxel_size: float, method: str = "qreg", 
                     mutual: bool | None = None, checkpoint=None, max_keypoints: int | str | None = "auto",
                     orient_voxels: float | None = ORIENT_VOXELS,
                     **kwargs) -> RegistrationResult:
-    """Two raw scans in, pose out: :func:`qreg3d.features.match_clouds` (downsample at ``voxel_size``, describe,
+    """Two raw scans in, pose out: :func:`qreg3d.frontend.clouds.match_clouds` (downsample at ``voxel_size``, describe,
     match; surfaces in the clouds downsampled at ``voxel_size / 2``), then :func:`register` on the matches given
     as coordinates.  Downsampling does not move the frames, so the transform is valid for the original clouds.
 
     Args:
         source (N, 3), target (M, 3): raw clouds (numpy, torch or open3d).  voxel_size: feature voxel, > 0.
         features: "fpfh" (Open3D) or "learned" (the committed learned matcher, torch).
-        mutual, checkpoint, max_keypoints, orient_voxels: as for :func:`~qreg3d.features.match_clouds`
+        mutual, checkpoint, max_keypoints, orient_voxels: as for :func:`~qreg3d.frontend.clouds.match_clouds`
             (keypoints per cloud at most, "auto": each front end's measured cap, None: all; FPFH normals oriented
             by curvature within ``ORIENT_VOXELS`` = 3 voxels, None: Open3D's signs).
         method, **kwargs: as for :func:`register` (``scores``: the FPFH match confidences; none for the

@@ -1,5 +1,5 @@
 """Checks of user-given settings shared by the API, the command line and ``bench``: one vocabulary of ranges
-(:class:`Bounds`), type checks that name the argument, and which methods need options only Python can give."""
+(:class:`Bounds`), type checks that name the argument.  It imports nothing from the package (the ground floor)."""
 from __future__ import annotations
 
 import argparse
@@ -7,10 +7,8 @@ import math
 
 import numpy as np
 
-from .estimators import get_estimator, methods, required_options
-
 __all__ = ["Bounds", "NEIGHBOURS", "NON_NEGATIVE", "NON_NEGATIVE_INT", "NUM_CORRESPONDENCES", "POSITIVE", "POSITIVE_INT", "RATIO",
-           "as_points", "check_method", "check_scores", "cli_methods", "correspondence_points", "integer",
+           "as_points", "check_scores", "correspondence_points", "integer",
            "real_number"]
 
 
@@ -61,25 +59,6 @@ NON_NEGATIVE = Bounds(float, 0)  # a loader's voxel size (0: keep every point)
 RATIO = Bounds(float, 0, open_low=True, high=1)  # shares of true matches
 NUM_CORRESPONDENCES = Bounds(int, 3)  # every estimator needs at least 3 matches
 NEIGHBOURS = Bounds(int, 9)  # neighbours per local quadric (api.register: 8 coefficients + 1)
-
-
-def cli_methods() -> list[str]:
-    """The registered methods the command line can run (not those that need options it cannot give)."""
-    return [m for m in methods() if not required_options(m)]
-
-
-def check_method(name: str) -> str:
-    """``name`` if the command line can run it; ValueError saying why not (unknown, or Python API only)."""
-    if name not in methods():
-        raise ValueError(f"unknown method {name!r}; available: {', '.join(cli_methods())} (see qreg3d methods)")
-    need = required_options(name)
-    if need:
-        given = ", ".join(f"{o}=..." for o in need)
-        raise ValueError(f"method {name!r} needs {given} (see qreg3d.estimators.ESTIMATORS[{name!r}].Options), "
-                         f"which the command line cannot give: call qreg3d.register(..., method={name!r}, {given}) "
-                         f"from Python, or use another method: {', '.join(cli_methods())}")
-    get_estimator(name)
-    return name
 
 
 def real_number(x, name: str) -> float:

@@ -15,11 +15,10 @@ from pathlib import Path
 import numpy as np
 
 from . import api
-from .checks import (NEIGHBOURS, NON_NEGATIVE_INT, NUM_CORRESPONDENCES, POSITIVE, POSITIVE_INT, RATIO,
-                     check_method, cli_methods)
-from .bench import HARNESS_OPTIONS
-from .estimators import describe, methods, required_options
-from .features import KEYPOINT_CAP
+from .checks import NEIGHBOURS, NON_NEGATIVE_INT, NUM_CORRESPONDENCES, POSITIVE, POSITIVE_INT, RATIO
+from .estimators import check_method, cli_methods, describe, methods, required_options
+from .lab.bench import HARNESS_OPTIONS
+from .frontend.clouds import KEYPOINT_CAP
 
 
 def _method(text: str) -> str:
@@ -70,14 +69,14 @@ def version() -> str:
     try:
         return dist_version("qreg3d")
     except PackageNotFoundError:
-        from . import __version__
+        from ._version import __version__
 
         return __version__
 
 
 def _demo(args) -> int:
     from .data.synthetic import correspondences_from_ground_truth, scan_pairs
-    from .metrics import pose_errors
+    from .lab.metrics import pose_errors
 
     t0 = time.perf_counter()
     pairs = scan_pairs(args.pairs, args.kind, seed=args.seed)
@@ -105,7 +104,7 @@ def _demo(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     pair, res = results[len(results) // 2]
     try:
-        from .viz import save_before_after
+        from .lab.viz import save_before_after
 
         png = out / "demo_pair.png"
         save_before_after(png, pair.source, pair.target, res.transformation,
@@ -184,7 +183,7 @@ def _write_result(args, res, num_correspondences: int) -> int:
 def _bench(args) -> int:
     import dataclasses
 
-    from .bench import BenchConfig, run, used_with
+    from .lab.bench import BenchConfig, run, used_with
 
     given = {f.name: getattr(args, f.name) for f in dataclasses.fields(BenchConfig)  # None: the field's default
              if getattr(args, f.name, None) is not None or f.default is dataclasses.MISSING}
@@ -198,9 +197,11 @@ def _bench(args) -> int:
                          f"ignored with --correspondences {chosen})")
     cfg = BenchConfig(**given)
     if args.view is not None:  # one pair in the browser instead of the benchmark
-        from .bench import view_pair
+        from .lab.bench import view_pair
+        from .viewer import _viser, serve
 
-        view_pair(cfg, args.view, host=args.host, port=args.port)
+        _viser()  # a missing extra fails before any work
+        serve(**view_pair(cfg, args.view), host=args.host, port=args.port)
         return 0
     try:
         run(cfg)
@@ -211,12 +212,12 @@ def _bench(args) -> int:
 
 
 def _flag(f) -> str:
-    """The command-line flag of a :class:`~qreg3d.bench.BenchConfig` field."""
+    """The command-line flag of a :class:`~qreg3d.lab.bench.BenchConfig` field."""
     return f.metadata["flag"] or "--" + f.name.replace("_", "-")
 
 
 def _bench_methods(text: str) -> list[str]:
-    from .bench import parse_method_spec, split_methods
+    from .lab.bench import parse_method_spec, split_methods
 
     try:
         labels = [parse_method_spec(s).label for s in split_methods(text)]
@@ -230,7 +231,7 @@ def _bench_methods(text: str) -> list[str]:
 
 def add_config_options(parser, config_cls) -> None:
     """One option per field of ``config_cls`` (a dataclass whose fields carry ``help``, ``bounds``, ``flag``,
-    ``aliases`` and ``kind`` metadata, as :class:`~qreg3d.bench.BenchConfig`): the options are written once, in
+    ``aliases`` and ``kind`` metadata, as :class:`~qreg3d.lab.bench.BenchConfig`): the options are written once, in
     the dataclass.  Every default is None here, so that the dataclass' own default applies and "given or not"
     stays visible; aliases are accepted but not shown."""
     import dataclasses
@@ -254,7 +255,7 @@ def add_config_options(parser, config_cls) -> None:
 
 def _train(args) -> int:
     try:  # torch is imported here only
-        from .train import load_config, train
+        from .lab.train import load_config, train
     except ImportError as e:
         raise ImportError(f"needs torch: pip install torch==2.13.0 ({e})") from None
     train(load_config(args.config, seed=args.seed, steps=args.steps), args.out, resume=args.resume)
@@ -363,7 +364,7 @@ def _add_view(command, method_help) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from .bench import BenchConfig, dataset_names
+    from .lab.bench import BenchConfig, dataset_names
 
     ap = _Parser(prog="qreg3d", description="Robust point cloud registration with Q-REG.")
     ap.add_argument("--version", action="version", version=f"qreg3d {version()}")

@@ -15,7 +15,7 @@ import numpy as np
 from .checks import as_points, correspondence_points
 from .geometry import transform_points
 from .preprocess import median_spacing
-from .scoring import squared_residuals
+from .core.scoring import squared_residuals
 
 MAX_POINTS = 200_000  # per cloud sent to the browser (a 3DMatch fragment at 2.5 cm is ~30-150k)
 MAX_LINES = 2_000  # per kind (inlier / outlier correspondences)
@@ -82,7 +82,7 @@ def prepare(source, target, *, correspondences=None, voxel_size=None, transforma
     transformation: a (4, 4) source -> target pose to show instead of registering.
     """
     from . import api
-    from .features import match_clouds
+    from .frontend.clouds import match_clouds
 
     if correspondences is not None and voxel_size is not None:
         raise ValueError("give correspondences or voxel_size, not both")

@@ -72,5 +72,24 @@ def required_options(name: str) -> tuple[str, ...]:
     return tuple(getattr(get_estimator(name), "required_options", ()))
 
 
-__all__ = ["DESCRIPTIONS", "ESTIMATORS", "Estimate", "Problem", "describe", "get_estimator", "methods",
-           "required_options"]
+def cli_methods() -> list[str]:
+    """The registered methods the command line can run (not those that need options it cannot give)."""
+    return [m for m in methods() if not required_options(m)]
+
+
+def check_method(name: str) -> str:
+    """``name`` if the command line can run it; ValueError saying why not (unknown, or Python API only)."""
+    if name not in methods():
+        raise ValueError(f"unknown method {name!r}; available: {', '.join(cli_methods())} (see qreg3d methods)")
+    need = required_options(name)
+    if need:
+        given = ", ".join(f"{o}=..." for o in need)
+        raise ValueError(f"method {name!r} needs {given} (see qreg3d.estimators.ESTIMATORS[{name!r}].Options), "
+                         f"which the command line cannot give: call qreg3d.register(..., method={name!r}, {given}) "
+                         f"from Python, or use another method: {', '.join(cli_methods())}")
+    get_estimator(name)
+    return name
+
+
+__all__ = ["DESCRIPTIONS", "ESTIMATORS", "Estimate", "Problem", "check_method", "cli_methods", "describe",
+           "get_estimator", "methods", "required_options"]

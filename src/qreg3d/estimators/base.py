@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..surface import neighbourhoods, unique_rows
+from ..core.surface import neighbourhoods, unique_rows
 
 
 @dataclass
@@ -106,7 +106,7 @@ class Estimate:
         message: why the pose cannot be trusted, or "" when the estimator has no such concern.
         support: the pose's support in the estimator's own units (count or weighted count); None if unknown.
         runner_up: the best support of a hypothesis that disagrees with the pose
-            (:func:`qreg3d.confidence.runner_up_support`); None when the estimator has no competing hypotheses.
+            (:func:`qreg3d.core.confidence.runner_up_support`); None when the estimator has no competing hypotheses.
     """
 
     R: np.ndarray

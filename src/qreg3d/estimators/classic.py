@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..geometry import rotate_translate
-from ..refine import kabsch
+from ..core.refine import kabsch
 from .base import Estimate, Problem, timed
 from .ransac import RANSAC, RANSACOptions
 

@@ -7,8 +7,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..refine import kabsch
-from ..scoring import score_hypotheses, squared_residuals
+from ..core.refine import kabsch
+from ..core.scoring import score_hypotheses, squared_residuals
 from .base import Estimate, Problem, timed
 
 

@@ -7,12 +7,12 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..confidence import support_and_runner_up
-from ..hypotheses import (PAIR_SIGNS, PROPER_SIGNS, consistent_spectra, distinct_spectrum, hypotheses_from_frames,
+from ..core.confidence import support_and_runner_up
+from ..core.hypotheses import (PAIR_SIGNS, PROPER_SIGNS, consistent_spectra, distinct_spectrum, hypotheses_from_frames,
                           hypotheses_from_oriented_pairs, oriented_pair_consistency)
-from ..refine import LocalOptimisationOptions, multi_start_local_optimisation
-from ..scoring import Scores, score_hypotheses
-from ..surface import curvature_frames, fit_local_quadrics, local_frames, orient_axes_by_moments, pca_frames
+from ..core.refine import LocalOptimisationOptions, multi_start_local_optimisation
+from ..core.scoring import Scores, score_hypotheses
+from ..core.surface import curvature_frames, fit_local_quadrics, local_frames, orient_axes_by_moments, pca_frames
 from .base import Estimate, Problem, options_with_defaults, timed
 
 FRAME_KINDS = {  # patches (K, k, 3), centres (K, 3) -> Frames
@@ -38,7 +38,7 @@ class QRegOptions(LocalOptimisationOptions):
         use_scores: weight each inlier by its match score when scores are given.
         scoring: "sequential" (default: hopeless hypotheses stop after a prefix of the correspondences, the rest
             are counted on all K; cost ~linear in K) or "exhaustive" (the paper: every hypothesis on all K).
-            :func:`qreg3d.scoring.score_hypotheses`; compared in benchmarks/speed.py (docs/speed.md).
+            :func:`qreg3d.core.scoring.score_hypotheses`; compared in benchmarks/speed.py (docs/speed.md).
         two_point: extra two-correspondence hypotheses from oriented points (section 3.2's second case;
             :func:`two_point_hypotheses`, measured in benchmarks/two_point.py): "off", "neighbours"
             (each match whose patch fails ``distinct_tol`` paired with its ``two_point_neighbours`` nearest
@@ -51,7 +51,7 @@ class QRegOptions(LocalOptimisationOptions):
             best one-point hypothesis) has less support than this (inliers; weights divided by their maximum);
             then the LO runs again from both kinds of hypotheses and the lower MSAC cost wins.  Above it the
             one-point search has found the pose and the pairs only cost time (docs/quality.md); ``inf``: always.
-        lo_*: the local optimisation (:class:`qreg3d.refine.LocalOptimisationOptions`); ignored by ``q``.
+        lo_*: the local optimisation (:class:`qreg3d.core.refine.LocalOptimisationOptions`); ignored by ``q``.
     """
 
     distinct_tol: float = 1e-3
@@ -230,7 +230,7 @@ def two_point_hypotheses(problem: Problem, fr: PatchFrames, degenerate, anchors,
     one-point pose) with its ``two_point_neighbours`` nearest matched source points farther than
     ``TWO_POINT_MIN_LENGTH`` thresholds; "anchors": the first ``two_point_anchors`` distinct correspondences of
     the one-point hypotheses in support order (``anchors`` (H,), ``support`` (H,)), each with every other match.
-    Only pairs and normal sign patterns that pass :func:`qreg3d.hypotheses.oriented_pair_consistency` (quadric
+    Only pairs and normal sign patterns that pass :func:`qreg3d.core.hypotheses.oriented_pair_consistency` (quadric
     normals) become hypotheses.  Returns R (H2, 3, 3), t (H2, 3), pairs (H2, 2) int64 (source -> target poses).
     """
     p, q, tau, K = problem.p, problem.q, problem.threshold, len(problem.p)
@@ -267,7 +267,7 @@ def two_point_hypotheses(problem: Problem, fr: PatchFrames, degenerate, anchors,
 
 def merge_scores(a: Scores, b: Scores) -> Scores:
     """Scores of hypotheses ``a`` then ``b`` (scored separately on the same matches): the best is chosen as
-    :func:`qreg3d.scoring.score_hypotheses` does (support, then truncated cost, then index)."""
+    :func:`qreg3d.core.scoring.score_hypotheses` does (support, then truncated cost, then index)."""
     sa, sb = a.support[a.best], b.support[b.best]
     take_b = sb > sa or (sb == sa and b.best_cost < a.best_cost)
     return Scores(support=np.concatenate([a.support, b.support]), best=len(a.support) + b.best if take_b else a.best,

@@ -8,10 +8,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..confidence import support_and_runner_up
-from ..refine import LocalOptimisationOptions, kabsch, multi_start_local_optimisation
-from ..scoring import score_hypotheses, squared_residuals
-from ..surface import fit_local_quadrics, local_frames
+from ..core.confidence import support_and_runner_up
+from ..core.refine import LocalOptimisationOptions, kabsch, multi_start_local_optimisation
+from ..core.scoring import score_hypotheses, squared_residuals
+from ..core.surface import fit_local_quadrics, local_frames
 from .base import Estimate, Problem, options_with_defaults, timed
 
 
@@ -100,7 +100,7 @@ class RANSAC:
 class RLOptions(RANSACOptions, LocalOptimisationOptions):
     """Options of ``rl``: RANSAC options (``iterations`` default 50_000, ``use_scores``) plus qreg's
     local optimisation options, the same dataclass with the same defaults
-    (:class:`qreg3d.refine.LocalOptimisationOptions`)."""
+    (:class:`qreg3d.core.refine.LocalOptimisationOptions`)."""
 
 
 def target_normals(problem: Problem) -> np.ndarray:

@@ -31,8 +31,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.distance import cdist
 
-from ..refine import kabsch
-from ..scoring import score_hypotheses, squared_residuals
+from ..core.refine import kabsch
+from ..core.scoring import score_hypotheses, squared_residuals
 from .base import Estimate, Problem, timed
 
 BLOCK_BYTES = 8 * 2**20  # float64 distance block per step while building C / running NMS

@@ -10,7 +10,7 @@ branches, concatenated, mapped by a small MLP head and L2-normalised:
   neighbours' first-layer features (a two-ring receptive field);
 - an MLP over multi-scale FPFH histograms (Open3D; radii ``fpfh_scales`` x voxel, default 3, 5, 8), each
   33-bin histogram scaled to sum 1 per block and square-rooted (Hellinger embedding), computed with normals
-  oriented by local curvature (:func:`qreg3d.features.orient_normals_by_curvature`, 6 voxels) so that they
+  oriented by local curvature (:func:`qreg3d.frontend.descriptors.orient_normals_by_curvature`, 6 voxels) so that they
   are rotation invariant.  The histograms reach further (40 cm) than the rings (about 30 cm), which matters
   on partial scans.  Measured on the 9 held-out pairs before any learning (mutual-NN IR): FPFH at 5 voxels
   2.7 %, these three scales 3.1 %, the same with oriented normals 6.0 % (docs/design.md).  Matching head: similarity matrix,
@@ -20,9 +20,9 @@ average of the target keypoints) and a confidence in (0, 1) (calibrated max of t
 Losses (:func:`matcher_losses`): cross-entropy of the dual-softmax against the ground-truth positives
 (target keypoints within 1.5 voxels of the GT-transformed source keypoint; keypoints without a positive are
 ignored), a BCE of the confidence against "the argmax match is correct", and optionally the pose loss L_pose
-(eq. 9-10) through the differentiable one-point solver of :mod:`qreg3d.torch_solver`.
+(eq. 9-10) through the differentiable one-point solver of :mod:`qreg3d.core.torch_solver`.
 
-Inference: :func:`learned_correspondences` (same contract as ``qreg3d.features.fpfh_correspondences``).
+Inference: :func:`learned_correspondences` (same contract as ``qreg3d.frontend.matching.fpfh_correspondences``).
 
 One job per module: :mod:`.inputs` (the fixed numpy inputs: geometry features), :mod:`.network`
 (:class:`Matcher`), :mod:`.losses`, :mod:`.checkpoint` (:func:`load_matcher`), :mod:`.inference` (:func:`match`,

@@ -1,5 +1,5 @@
 """Keypoints and FPFH descriptors of raw clouds (Open3D, optional): the building blocks both front ends share, the
-FPFH one (:mod:`qreg3d.features`) and the learned matcher (:mod:`qreg3d.learned`), kept below both so that neither
+FPFH one (:mod:`qreg3d.frontend.clouds`) and the learned matcher (:mod:`qreg3d.frontend.learned`), kept below both so that neither
 imports the other back."""
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import numpy as np
 from scipy import sparse
 from scipy.spatial import cKDTree
 
-from .checks import POSITIVE_INT, as_points, point_indices
-from .preprocess import median_spacing, voxel_downsample
+from ..checks import POSITIVE_INT, as_points, point_indices
+from ..preprocess import median_spacing, voxel_downsample
 
 __all__ = ["feature_points", "fpfh", "keypoint_subset", "orient_normals_by_curvature"]
 

@@ -14,7 +14,7 @@ import numpy as np
 from array_api_compat import array_namespace, device
 from scipy.spatial.transform import Rotation
 
-from .geometry import cross_rows
+from ..geometry import cross_rows
 from .scoring import PoseResiduals, rotate_each, squared_residuals, truncated_cost
 
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .geometry import overlap_mask, rotate_translate, rotation_error, transform_points
+from ..geometry import overlap_mask, rotate_translate, rotation_error, transform_points
 
 __all__ = ["rotation_error", "translation_error", "correspondence_rmse", "pose_errors", "gt_info_rmse",
            "gt_correspondence_mask", "inlier_ratio", "feature_match_recall", "modified_chamfer_distance",

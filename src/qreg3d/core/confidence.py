@@ -34,7 +34,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.stats import binom
 
-from .geometry import rotate_translate
+from ..geometry import rotate_translate
 from .scoring import squared_residuals
 from .surface import pca_frames, unique_rows
 

@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .geometry import transform_points
-from .preprocess import median_spacing
+from ..geometry import transform_points
+from ..preprocess import median_spacing
 
 SOURCE, TARGET = "tab:orange", "tab:blue"
 DISTANCE_SPACINGS = 4.0  # colour scale of "distance to target": 0 .. 4 target point spacings (red beyond)

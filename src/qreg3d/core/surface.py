@@ -238,7 +238,7 @@ def local_frames(quadrics: Quadrics, eigh=None) -> Frames:
     Axes are ordered by eigenvalue, which rotation and translation leave unchanged, so frames of two
     corresponding patches are matched axis by axis.  The third axis is flipped where needed so that
     every frame is a proper rotation.  ``eigh``: optional replacement for ``xp.linalg.eigh`` (same
-    signature and output), e.g. :func:`qreg3d.torch_solver.stable_eigh` for finite gradients at degeneracy.
+    signature and output), e.g. :func:`qreg3d.core.torch_solver.stable_eigh` for finite gradients at degeneracy.
     """
     xp = array_namespace(quadrics.P)
     eigh = xp.linalg.eigh if eigh is None else eigh

@@ -1,5 +1,5 @@
 """Inference with the learned matcher: keypoint matches of two clouds (:func:`match`) and the raw-cloud front end
-(:func:`learned_correspondences`, the contract of :func:`qreg3d.features.fpfh_correspondences`)."""
+(:func:`learned_correspondences`, the contract of :func:`qreg3d.frontend.matching.fpfh_correspondences`)."""
 from __future__ import annotations
 
 import numpy as np
@@ -30,7 +30,7 @@ def match(model: Matcher, src: np.ndarray, tgt: np.ndarray, voxel_size: float, *
     ``max_matches`` most confident.  The confidence decides: on the held-out pairs (an 800-step model) top-1000
     by confidence gave IR 11.3 % vs 5.6 % for all mutual matches, top-500 14.2 % (docs/design.md).
     ``max_keypoints``: a cloud with more keypoints is described and matched at an evenly strided subset of that
-    many (:func:`qreg3d.descriptors.keypoint_subset`; their neighbourhoods still reach every keypoint), None: all.
+    many (:func:`qreg3d.frontend.descriptors.keypoint_subset`; their neighbourhoods still reach every keypoint), None: all.
 
     Returns corr (K, 2) int64 indices into src and tgt, scores (K,) float64, sorted by decreasing score; at most
     ``max_matches``.
@@ -64,7 +64,7 @@ def learned_correspondences(source, target, voxel_size: float, checkpoint=None, 
         checkpoint: path (None: the committed ``checkpoints/matcher_qreg.pt``); model: an already loaded one.
     Returns:
         (src_down (N', 3), tgt_down (M', 3), corr (K, 2) int64 indices into the downsampled clouds,
-        scores (K,) in (0, 1)), like :func:`qreg3d.features.fpfh_correspondences`.
+        scores (K,) in (0, 1)), like :func:`qreg3d.frontend.matching.fpfh_correspondences`.
     """
     model = load_matcher(checkpoint) if model is None else model
     src, tgt = feature_points(source, target, voxel_size, 33, "the learned matcher")  # 32 neighbouring keypoints

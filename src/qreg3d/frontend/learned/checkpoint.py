@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..data.safe_pickle import load_torch
+from ...data.safe_pickle import load_torch
 from .network import Matcher
 
 CHECKPOINT_DIR = Path(__file__).resolve().parent.parent / "checkpoints"

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 from array_api_compat import array_namespace, device
 
-from .geometry import cross_rows
+from ..geometry import cross_rows
 
 # Sign patterns S with det(S) = +1: with proper frames V_p, V_q, R = V_q S V_p^T is a rotation exactly
 # for these four (eigenvector signs are only defined up to +-1 per axis).

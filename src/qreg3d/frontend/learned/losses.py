@@ -1,12 +1,12 @@
 """Training losses of the learned matcher: matching cross-entropy, confidence BCE and the pose loss L_pose
-(paper eq. 9-10) through the differentiable one-point solver (:mod:`qreg3d.torch_solver`)."""
+(paper eq. 9-10) through the differentiable one-point solver (:mod:`qreg3d.core.torch_solver`)."""
 from __future__ import annotations
 
 import torch
 import torch.nn.functional as F
 
-from ..geometry import transform_points
-from ..torch_solver import one_point_poses, pose_loss, pose_rmse
+from ...geometry import transform_points
+from ...core.torch_solver import one_point_poses, pose_loss, pose_rmse
 
 __all__ = ["matcher_losses", "pose_loss_term"]
 
@@ -35,7 +35,7 @@ def pose_loss_term(out: dict, src_kp: torch.Tensor, src_dense, tgt_dense, T_gt, 
     quality of their own pose and leaves correct-vs-wrong to the confidence loss).
 
     One-point poses (4 sign patterns) from (source keypoint, SOFT target coordinate) through
-    :func:`qreg3d.torch_solver.one_point_poses` (float64 fit; the target neighbourhood is the kNN of the soft point in
+    :func:`qreg3d.core.torch_solver.one_point_poses` (float64 fit; the target neighbourhood is the kNN of the soft point in
     the dense target cloud, so gradients reach the soft coordinate); eps of each pose = RMSE over the GT
     correspondences (eval_points, T_gt eval_points) (eq. 9 with exact matches, i.e. the RR metric); the best
     of the 4 signs; degenerate patches (eigen-gap <= 1e-3) get eps = gamma; then

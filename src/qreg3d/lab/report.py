@@ -21,7 +21,7 @@ MAX_PICTURES = 6  # per-pair before/after pictures in the report (pair x method 
 PICTURE_POINTS = 10_000  # points per cloud in a report picture (a 110 dpi PNG of 20k points is ~0.5 MB)
 PNG_COLOURS = 128  # palette PNGs: ~0.1 MB a picture instead of ~0.3 MB (a report of 6 stays < 1 MB)
 
-# Success thresholds drawn on the CDFs, in the records' units (m, deg); mirrors qreg3d.metrics.PROTOCOLS
+# Success thresholds drawn on the CDFs, in the records' units (m, deg); mirrors qreg3d.lab.metrics.PROTOCOLS
 # (tests/test_report.py checks each against the protocol's own success decision).
 SUCCESS_THRESHOLDS = {"3dmatch-rmse": {"rmse": 0.2}, "3dmatch-info": {"info_rmse": 0.2},
                       "robust-indoor": {"rre": 15.0, "rte": 0.3}, "robust-kitti": {"rre": 5.0, "rte": 0.6},

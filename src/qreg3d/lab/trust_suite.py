@@ -19,10 +19,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .api import register
-from .geometry import overlap_mask, rotate_translate, rotation_error_deg
+from ..api import register
+from ..geometry import overlap_mask, rotate_translate, rotation_error_deg
 from .metrics import correspondence_rmse, translation_error
-from .preprocess import median_spacing
+from ..preprocess import median_spacing
 
 __all__ = ["NEW_RATIOS", "TrustCase", "build_cases", "run_case", "similarity"]
 
@@ -106,14 +106,14 @@ def _random_matches(source, target, K, seed):
 
 
 def _gt_matches(pair_source, pair_target, T, K, ratio, seed, radius):
-    from .data.correspondences import correspondences_from_ground_truth
+    from ..data.correspondences import correspondences_from_ground_truth
 
     c, _ = correspondences_from_ground_truth(pair_source, pair_target, T, K, ratio, seed=seed, match_radius=radius)
     return pair_source[c[:, 0]], pair_target[c[:, 1]]
 
 
 def _fpfh_matches(source, target, voxel):
-    from .features import fpfh_correspondences
+    from ..frontend.clouds import fpfh_correspondences
 
     s, t, c, _ = fpfh_correspondences(source, target, voxel)
     return s[c[:, 0]], t[c[:, 1]]
@@ -145,7 +145,7 @@ def build_cases(data_root=None, *, synthetic: int = 3, real_limit: int | None = 
     """The suite.  ``data_root``: the shared data folder (None: synthetic cases only); ``synthetic``: pairs
     per synthetic suite; ``real_limit``: at most this many 3DMatch pairs; ``new_suite``: also the reversed
     real pairs (split "new", see the module docstring)."""
-    from .data import load_synthetic_indoor, load_synthetic_lidar, load_synthetic_objects
+    from ..data import load_synthetic_indoor, load_synthetic_lidar, load_synthetic_objects
 
     cases = []
     for loader, voxel, succ in ((load_synthetic_indoor, 0.05, ("rmse", 0.2)),
@@ -161,7 +161,7 @@ def build_cases(data_root=None, *, synthetic: int = 3, real_limit: int | None = 
         return cases
     root = Path(data_root)
     if (root / "3dmatch").is_dir():
-        from .data.threedmatch import load_fragment_pairs
+        from ..data.threedmatch import load_fragment_pairs
 
         pairs = load_fragment_pairs(root / "3dmatch", voxel_size=0.025)[:real_limit]
         for i, pr in enumerate(pairs):
@@ -174,7 +174,7 @@ def build_cases(data_root=None, *, synthetic: int = 3, real_limit: int | None = 
                                      fpfh_voxel=0.05, success=("rmse", 0.2), eval_radius=0.0375, seed=1000 + i,
                                      with_fpfh=with_fpfh)
         if (root / "stanford_bunny").is_dir() and with_fpfh:  # a fragment against an unrelated object
-            from .data import load_bunny
+            from ..data import load_bunny
 
             bunny = load_bunny(root / "stanford_bunny", limit=1)[0].source
             bunny = (bunny - bunny.mean(0)) * 10.0 + pairs[0].target.mean(0)  # room-sized (~1.5 m)
@@ -186,7 +186,7 @@ def build_cases(data_root=None, *, synthetic: int = 3, real_limit: int | None = 
                 cases.append(TrustCase(f"unrelated/bunny-vs-{pr.name}", "unrelated", "test", pr.source, bunny,
                                        pq[0], pq[1], None))
     if real_limit is None and (root / "kitti").is_dir():
-        from .data.kitti import load_kitti_scans
+        from ..data.kitti import load_kitti_scans
 
         for i, pr in enumerate(load_kitti_scans(root / "kitti")):
             cases += _pair_cases(f"kitti/{pr.name}", "kitti", "test", pr.source, pr.target, pr.transformation,
@@ -198,7 +198,7 @@ def build_cases(data_root=None, *, synthetic: int = 3, real_limit: int | None = 
                                      fpfh_voxel=0.6, success=("rre_rte", 5.0, 2.0), eval_radius=0.45, seed=2000 + i,
                                      with_fpfh=with_fpfh)
     if real_limit is None and (root / "stanford_bunny").is_dir():
-        from .data import load_bunny
+        from ..data import load_bunny
 
         for i, pr in enumerate(load_bunny(root / "stanford_bunny")):
             cases += _pair_cases(f"bunny/{pr.name}", "bunny", "test", pr.source, pr.target, pr.transformation,

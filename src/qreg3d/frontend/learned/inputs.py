@@ -7,9 +7,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..checks import point_indices
+from ...checks import point_indices
 from ..descriptors import fpfh
-from ..surface import neighbourhoods, pca_frames
+from ...core.surface import neighbourhoods, pca_frames
 
 NUM_PPF = 5
 FPFH_BINS = 33
@@ -22,7 +22,7 @@ __all__ = ["DEFAULT_FPFH_SCALES", "FPFH_BINS", "Geometry", "NUM_PPF", "ORIENT_RA
 
 def pca_normals(points: np.ndarray, k: int = 16, tree: cKDTree | None = None) -> np.ndarray:
     """(N, 3) unit normals of ``points`` (N, 3): the smallest-eigenvalue axis of each point's k-NN covariance
-    (:func:`qreg3d.surface.pca_frames`; sign arbitrary)."""
+    (:func:`qreg3d.core.surface.pca_frames`; sign arbitrary)."""
     idx, _ = neighbourhoods(points, points, min(k, len(points)), tree)
     patches = points[idx]
     return np.asarray(pca_frames(patches, points).normals)

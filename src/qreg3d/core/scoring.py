@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .geometry import rotate_translate
+from ..geometry import rotate_translate
 
 CHUNK_BYTES = 8 * 2**20  # residual block per chunk: keeps memory flat whatever H and K are
 

@@ -1,0 +1,99 @@
+"""FPFH descriptors of two clouds matched in feature space (mutual / ratio / top-k nearest neighbours)."""
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .descriptors import feature_points, fpfh, keypoint_subset
+from .knn import nearest_neighbours
+
+MIN_FEATURE_POINTS = 10  # below this a 100-neighbour FPFH is meaningless
+# FPFH keypoints described and matched per cloud: above this many voxel centroids an evenly strided subset is
+# used.  Chosen with benchmarks/keypoint_cap.py (results_keypoint_cap.md): on the shared LiDAR scans (3 KITTI pairs
+# and the fast_gicp pair, ~20k centroids at 0.3 m, each under 6 rigid motions) 5000 registers 24 of 24 like
+# 10 000 and 20 000 (all), in 596 ms against 788 and 1338 (median); at 5 cm 3DMatch fragments have 3.8k-6.2k
+# centroids and the capped ones register as before (89.5 %); 6 synthetic rooms (~11k centroids): qreg 6 of 6 (5 at
+# 10 000 and 20 000), q 5 of 6 (6).  3500 loses a 3DMatch pair and two rooms.
+MAX_KEYPOINTS = 5000
+
+__all__ = ["MAX_KEYPOINTS", "MIN_FEATURE_POINTS", "check_ratio", "check_top_k", "fpfh_correspondences",
+           "match_features"]
+
+
+def check_ratio(ratio):
+    if ratio is not None and not (isinstance(ratio, (int, float)) and not isinstance(ratio, bool)
+                                  and 0 < ratio <= 1):
+        raise ValueError(f"ratio must be a number in (0, 1] or None, got {ratio!r}")
+
+
+def check_top_k(top_k, mutual):
+    if isinstance(top_k, bool) or not isinstance(top_k, (int, np.integer)) or top_k < 1:
+        raise ValueError(f"top_k must be an integer >= 1, got {top_k!r}")
+    if top_k > 1 and mutual:
+        raise ValueError("top_k > 1 keeps several matches per point, which mutual matching rules out; "
+                         "pass mutual=False")
+
+
+def match_features(fa: np.ndarray, fb: np.ndarray, *, mutual: bool = True, ratio: float | None = None,
+                   top_k: int = 1):
+    """Nearest neighbours in feature space (:func:`nearest_neighbours`: exact, as ``cKDTree``).
+
+    Args: fa (N, D), fb (M, D) descriptors.  mutual: only pairs that are each other's nearest neighbour.
+        ratio: also Lowe's ratio test, keep a's nearest neighbour in b only where its distance is below
+        ``ratio`` x the second nearest's (exact 2-NN by ``cKDTree``); None (default): no ratio test.
+        top_k: each point of a matched to its ``top_k`` nearest in b (exact k-NN by ``cKDTree``; needs
+            ``mutual=False``, no ratio test); 1 (default): the nearest only.
+    Returns: (corr (K, 2) int64 rows (index in a, index in b), scores (K,) in (0, 1], higher = closer:
+        ``1 / (1 + d / median d)`` of the feature distance d of the kept pairs).
+    """
+    check_ratio(ratio)
+    check_top_k(top_k, mutual)
+    fa, fb = np.asarray(fa), np.asarray(fb)
+    if fa.ndim != 2 or fb.ndim != 2 or fa.shape[1] != fb.shape[1]:
+        raise ValueError(f"descriptors must be (N, D) and (M, D) with the same D, got {fa.shape} and {fb.shape}")
+    if not len(fb):
+        raise ValueError("no descriptors to match against (fb is empty)")
+    if top_k > 1:
+        if ratio is not None:
+            raise ValueError("top_k > 1 and a ratio test do not combine (the ratio test keeps one match)")
+        k = min(int(top_k), len(fb))
+        d, j = cKDTree(np.asarray(fb, dtype=np.float64)).query(np.asarray(fa, dtype=np.float64), k=k, workers=-1)
+        d, j = d.reshape(len(fa), k).ravel(), j.reshape(len(fa), k).ravel()
+        med = np.median(d) if len(d) else 1.0
+        return (np.c_[np.repeat(np.arange(len(fa)), k), j].astype(np.int64), 1.0 / (1.0 + d / (med + 1e-12)))
+    d_ab, j = nearest_neighbours(fa, fb)
+    rows = np.arange(len(fa))
+    keep = np.ones(len(fa), dtype=bool)
+    if mutual:  # the way back only from the b's that are some a's nearest (often ~half of b: half the queries)
+        hit, where = np.unique(j, return_inverse=True)
+        keep &= nearest_neighbours(fb[hit], fa)[1][where.reshape(-1)] == rows
+    if ratio is not None and len(fb) >= 2:
+        d2 = cKDTree(np.asarray(fb, dtype=np.float64)).query(np.asarray(fa, dtype=np.float64), k=2, workers=-1)[0]
+        keep &= d2[:, 0] < ratio * d2[:, 1]
+    rows, j, d_ab = rows[keep], j[keep], d_ab[keep]
+    med = np.median(d_ab) if len(d_ab) else 1.0
+    return np.c_[rows, j].astype(np.int64), 1.0 / (1.0 + d_ab / (med + 1e-12))
+
+
+def fpfh_correspondences(source, target, voxel_size: float, *, mutual: bool = True,
+                         max_keypoints: int | None = MAX_KEYPOINTS, orient_radius: float | None = None,
+                         ratio: float | None = None, top_k: int = 1):
+    """Voxel-downsample both clouds, compute FPFH and match.
+
+    ``max_keypoints``: a cloud with more voxel centroids is described and matched at an evenly strided subset of
+    that many (:func:`keypoint_subset`; the histograms still see every centroid as a neighbour).
+    ``orient_radius``: orient the normals by curvature within this radius first (rotation-invariant FPFH,
+    :func:`~qreg3d.frontend.descriptors.fpfh`); None: Open3D's signs (PointDSC / SC2-PCR settings).
+    ``mutual``, ``ratio``, ``top_k``: the matching rule (:func:`match_features`).
+    Returns:
+        (src_down (N', 3), tgt_down (M', 3), corr (K, 2) int64 indices into the downsampled clouds,
+        scores (K,)).
+    """
+    src, tgt = feature_points(source, target, voxel_size, MIN_FEATURE_POINTS, "FPFH")
+    keep = [keypoint_subset(len(c), max_keypoints) for c in (src, tgt)]
+    fs, ft = (fpfh(c, voxel_size, orient_radius=orient_radius, indices=k) for c, k in zip((src, tgt), keep))
+    corr, scores = match_features(fs, ft, mutual=mutual, ratio=ratio, top_k=top_k)
+    for col, k in enumerate(keep):  # back to indices into the downsampled clouds
+        if k is not None:
+            corr[:, col] = k[corr[:, col]]
+    return src, tgt, corr, scores
