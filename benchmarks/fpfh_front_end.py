@@ -31,7 +31,7 @@ import numpy as np
 from _common import markdown_table, require_data
 
 import qreg3d
-from qreg3d.lab.bench import load_3dmatch_all
+from qreg3d.data import load_3dmatch_all
 from qreg3d.data import load_bunny, load_kitti
 from qreg3d.data.threedmatch import load_fragment_pairs
 from qreg3d.frontend.descriptors import feature_points, fpfh

@@ -34,7 +34,7 @@ python trust_suite.py > results_trust_suite.md
 # table on the held-out pairs (needs torch: pip install -e "..[torch]")
 for kind in base qreg qreg_gamma05 qreg_correct; do
   for seed in 0 1 2; do
-    python -m qreg3d.train --config ../configs/matcher_$kind.json --seed $seed --out runs/$(echo $kind | sed 's/_gamma05/05/; s/_correct/c/')-s$seed
+    qreg3d train --config ../configs/matcher_$kind.json --seed $seed --out runs/$(echo $kind | sed 's/_gamma05/05/; s/_correct/c/')-s$seed
   done
 done
 python learned_matcher.py --runs runs > results_learned_matcher.md

@@ -22,7 +22,8 @@ from _common import markdown_table, require_data
 from real_pairs import HEADER, THRESHOLD, row
 
 from qreg3d import register
-from qreg3d.lab.bench import BenchConfig, benchmark, load_3dmatch_all, split_methods
+from qreg3d.data import load_3dmatch_all
+from qreg3d.lab.bench import BenchConfig, benchmark, split_methods
 from qreg3d.data.synthetic import correspondences_from_ground_truth
 
 METHODS = "qreg;qreg:two_point=neighbours;qreg:two_point=anchors;qreg:two_point=both"

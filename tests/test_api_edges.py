@@ -104,7 +104,7 @@ def test_feature_nearest_neighbours_are_ckdtree_s_bit_for_bit(shape, monkeypatch
 
     from qreg3d.frontend import nearest_neighbours
 
-    monkeypatch.setattr(qreg3d.frontend, "_FAISS_MIN_PAIRS", 0)  # the faiss path even for these small sets
+    monkeypatch.setattr(qreg3d.frontend.knn, "_FAISS_MIN_PAIRS", 0)  # the faiss path even for these small sets
     pytest.importorskip("faiss")
     rng = np.random.default_rng(5)
     a, b = rng.gamma(0.5, 20.0, shape), rng.gamma(0.5, 20.0, (shape[0] + 17, shape[1]))

@@ -55,7 +55,7 @@ def test_ctrl_c_keeps_what_is_done(tmp_path, monkeypatch):
             raise KeyboardInterrupt
         return real(cfg, protocol, pair, index)
 
-    monkeypatch.setattr(bench, "run_pair", interrupt_second)
+    monkeypatch.setattr(bench.loop, "run_pair", interrupt_second)
     with pytest.raises(KeyboardInterrupt):
         run(config(tmp_path, methods=["q"]))
     assert "| q |" in (tmp_path / "out" / "table.md").read_text()  # table of the one finished pair

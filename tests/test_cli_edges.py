@@ -320,7 +320,8 @@ def test_train_without_torch_names_the_extra(tmp_path, monkeypatch, capsys):
     import sys
 
     monkeypatch.setitem(sys.modules, "torch", None)
-    monkeypatch.delitem(sys.modules, "qreg3d.lab.train", raising=False)
+    for name in [m for m in sys.modules if m.startswith(("qreg3d.lab.train", "qreg3d.frontend.learned"))]:
+        monkeypatch.delitem(sys.modules, name)  # imported afresh, as in a process without torch
     assert main(["train", "--out", str(tmp_path / "run")]) == 2
     one_line_error(capsys, "qreg3d train: error: needs torch")
     assert main(["train", "--help"]) == 0  # the help needs no torch

@@ -82,7 +82,7 @@ def test_dead_worker_and_failed_task_are_rerun(tmp_path, reference, monkeypatch)
             raise OSError("a transient failure")
         return real(cfg, protocol, pair, index)
 
-    monkeypatch.setattr(bench, "run_pair", crash_once)  # shipped to the workers by value (cloudpickle)
+    monkeypatch.setattr(bench.loop, "run_pair", crash_once)  # shipped to the workers by value (cloudpickle)
     out = tmp_path / "out"
     environ = dict(os.environ)
     run(config(out, executor="dask", workers=2))

@@ -26,7 +26,9 @@ def test_transform_points_torch():
     rng = np.random.default_rng(1)
     X, T = rng.normal(size=(50, 3)), _pose(rng)
     out = transform_points(torch.as_tensor(T), torch.as_tensor(X))
-    assert isinstance(out, torch.Tensor) and np.array_equal(out.numpy(), transform_points(T, X))
+    # two libraries' matmuls may round differently (BLAS kernels): a tolerance, never bit equality
+    assert isinstance(out, torch.Tensor)
+    np.testing.assert_allclose(out.numpy(), transform_points(T, X), rtol=1e-12, atol=1e-12)
 
 
 def test_rotations():

@@ -190,32 +190,26 @@ def _tiny_config(tmp_path):
     return path
 
 
-@pytest.mark.parametrize("entry", ["cli", "module"])
 @pytest.mark.torch
-def test_train_resume_refuses_evil_last_pt(tmp_path, marker, capsys, entry):
+def test_train_resume_refuses_evil_last_pt(tmp_path, marker, capsys):
     torch = pytest.importorskip("torch")
     out = tmp_path / "run"
     out.mkdir()
     torch.save({"model": {}, "optimizer": {}, "step": Evil(marker)}, out / "last.pt")
     argv = ["--config", str(_tiny_config(tmp_path)), "--out", str(out), "--resume"]
-    if entry == "cli":
-        code, err = _cli(["train", *argv], capsys)
-    else:
-        from qreg3d.lab.train import main
-
-        code, err = main(argv), capsys.readouterr().err
+    code, err = _cli(["train", *argv], capsys)  # the one training CLI: qreg3d train
     assert code == 2 and str(out / "last.pt") in err and "refuses to load posix.system" in err
 
 
 @pytest.mark.torch
 def test_train_resume_from_a_foreign_checkpoint_is_named(tmp_path):
     torch = pytest.importorskip("torch")
-    from qreg3d.lab.train import main
+    from qreg3d.cli import main
 
     out = tmp_path / "run"
     out.mkdir()
     torch.save({"model": {"w": torch.zeros(2)}}, out / "last.pt")  # safe, but not a trainer checkpoint
-    assert main(["--config", str(_tiny_config(tmp_path)), "--out", str(out), "--resume"]) == 2
+    assert main(["train", "--config", str(_tiny_config(tmp_path)), "--out", str(out), "--resume"]) == 2
 
 
 @pytest.mark.torch

@@ -6,7 +6,7 @@ from typing import Protocol
 
 import numpy as np
 
-__all__ = ["BenchPair", "PairLoader"]
+__all__ = ["BenchPair", "DatasetDefaults", "PairLoader"]
 
 
 @dataclass
@@ -53,3 +53,21 @@ class PairLoader(Protocol):
 
     def __call__(self, root, *, voxel_size: float | None = None, limit: int | None = None,
                  seed: int = 0) -> list[BenchPair]: ...
+
+
+@dataclass(frozen=True)
+class DatasetDefaults:
+    """What a benchmark of a dataset uses unless told otherwise, kept beside its loader (``qreg3d.data.DEFAULTS``).
+
+    Attributes:
+        protocol: the metric protocol (``qreg3d.lab.metrics.PROTOCOLS``): "3dmatch-info", "3dmatch-rmse", "kitti",
+            "modelnet".
+        feature_voxel: FPFH voxel in metres (None: 2 x the median point spacing).
+        threshold: inlier threshold in metres (None: the estimator's default rule).
+        match_radius: GT + outlier correspondences: a true match's radius in metres (None: the generator's rule).
+    """
+
+    protocol: str = "3dmatch-rmse"
+    feature_voxel: float | None = None
+    threshold: float | None = None
+    match_radius: float | None = None

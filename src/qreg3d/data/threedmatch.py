@@ -5,6 +5,8 @@ of fragment i (target).
 """
 from __future__ import annotations
 
+import dataclasses
+
 import csv
 import re
 from pathlib import Path
@@ -16,7 +18,7 @@ from .files import (CloudCache, first_file, layout_loader, read_matrix_blocks, r
 from .io import PointCloudIOError, read_text, small_array
 from .pairs import BenchPair
 
-__all__ = ["read_gt_log", "read_gt_info", "read_gt_overlap", "read_3dmatch_metadata", "load_fragment_pairs",
+__all__ = ["load_3dmatch_all", "read_gt_log", "read_gt_info", "read_gt_overlap", "read_3dmatch_metadata", "load_fragment_pairs",
            "load_pairs_csv", "load_metadata_pairs", "load_original_pairs", "detect_layout", "load_3dmatch",
            "load_3dlomatch", "BENCHMARKS", "DEFAULT_VOXEL", "LAYOUTS"]
 
@@ -298,3 +300,12 @@ def load_3dmatch(root, *, benchmark="3DMatch", voxel_size=None, limit=None, seed
 def load_3dlomatch(root, *, voxel_size=None, limit=None, seed=0, **options) -> list[BenchPair]:
     """:func:`load_3dmatch` with benchmark "3DLoMatch"."""
     return load_3dmatch(root, benchmark="3DLoMatch", voxel_size=voxel_size, limit=limit, seed=seed, **options)
+
+
+def load_3dmatch_all(root, *, voxel_size=None, limit=None, seed=0):
+    """Every pair of ``root/pairs.csv`` (shared/data/3dmatch: 3DMatch and 3DLoMatch pairs, in that file's order,
+    so pair ``i`` gets seed ``i`` as in benchmarks/real_pairs.py), fragments voxel-downsampled to 2.5 cm
+    (Predator / GeoTransformer) -> BenchPairs (source = fragment j, target = fragment i, T maps j into i)."""
+    voxel = 0.025 if voxel_size is None else (voxel_size or None)  # 0: the fragments as stored
+    pairs = load_fragment_pairs(root, voxel_size=voxel)[:limit]
+    return [dataclasses.replace(p, dataset="3dmatch-all") for p in pairs]
