@@ -154,7 +154,7 @@ def test_methods_needing_options_are_refused_up_front(no_work, capsys):
         one_line_error(capsys, "'lgr' needs groups=", "from Python", "qreg")
     # bench gives lgr its groups (superpoint voxels), but a method spec cannot
     assert main(["bench", "--dataset", "synthetic-objects", "--methods", "q,lgr:groups=1"]) == 2
-    one_line_error(capsys, "--methods", "'groups' is computed by the harness")
+    one_line_error(capsys, "--methods", "'groups' is given by the harness per pair")
     assert main(["bench", "--dataset", "synthetic-objects", "--methods", "q,nope"]) == 2
     one_line_error(capsys, "unknown method 'nope'")
     assert main(["bench", "--dataset", "synthetic-objects", "--methods", "q,wk,q"]) == 2
@@ -343,3 +343,25 @@ def test_train_config_keys_are_checked_by_name(tmp_path, capsys):
     for path in sorted((Path(__file__).resolve().parents[1] / "configs").glob("*.json")):  # the committed ones
         cfg = load_config(path, seed=4)
         assert isinstance(cfg, TrainConfig) and cfg.seed == 4 and cfg.name == path.stem
+
+
+def test_front_end_errors_name_the_cli_options(tmp_path, capsys):
+    """The library says ``voxel_size=``; the command line says ``--voxel-size``."""
+    pytest.importorskip("open3d")
+    from qreg3d.data.io import write_points
+
+    pts = np.random.default_rng(0).uniform(0, 1, (3000, 3))
+    write_points(tmp_path / "a.ply", pts)
+    write_points(tmp_path / "b.ply", pts + 0.01)
+    assert main(["register", str(tmp_path / "a.ply"), str(tmp_path / "b.ply"), "--voxel-size", "0.00001"]) == 2
+    err = capsys.readouterr().err
+    assert "--voxel-size 1e-05 is far below" in err and "voxel_size=" not in err
+
+
+def test_register_does_not_offer_file(capsys):
+    """``file`` reports a pose stored with a bench pair: nothing the register command can give it."""
+    assert main(["register", "a.ply", "b.ply", "-c", "m.npy", "-m", "file"]) == 2
+    assert "needs transformation=" in capsys.readouterr().err
+    from qreg3d.estimators import cli_methods
+
+    assert "file" not in cli_methods() and "file" in qreg3d.methods()

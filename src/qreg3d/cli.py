@@ -439,6 +439,17 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+# The library's errors name its Python keywords; on the command line the same problem names the option.
+_CLI_WORDS = (("voxel_size=", "--voxel-size "), ("max_keypoints", "--max-keypoints"), (" or mutual=False", ""),
+              ("inlier_threshold", "--threshold"))
+
+
+def _cli_words(message: str) -> str:
+    for python, option in _CLI_WORDS:
+        message = message.replace(python, option)
+    return message
+
+
 def main(argv=None) -> int:
     try:
         args = build_parser().parse_args(sys.argv[1:] if argv is None else list(argv))
@@ -447,7 +458,7 @@ def main(argv=None) -> int:
     try:
         return args.run(args)
     except (ValueError, TypeError, OSError, ImportError) as e:  # bad input, files, a missing extra: one line
-        print(f"qreg3d {args.command}: error: {e}", file=sys.stderr)
+        print(f"qreg3d {args.command}: error: {_cli_words(str(e))}", file=sys.stderr)
         return 2
 
 

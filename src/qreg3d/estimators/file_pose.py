@@ -27,6 +27,8 @@ class FilePose:
     Options = FilePoseOptions
     min_correspondences = 3  # the pose is given, but register's inlier count and trust assessment need matches
     name = "file"
+    # no default: the pose comes with each pair (bench computes it per pair), so `qreg3d register` does not offer it
+    required_options = ("transformation",)
 
     def estimate(self, problem: Problem, options: FilePoseOptions) -> Estimate:
         if options.transformation is None:

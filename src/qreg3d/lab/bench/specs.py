@@ -10,7 +10,8 @@ from ...estimators import check_method, get_estimator, methods, required_options
 __all__ = ["HARNESS_OPTIONS", "MethodSpec", "parse_method_spec", "split_methods"]
 
 
-HARNESS_OPTIONS = ("groups",)  # estimator options the harness computes per pair (lgr's patch ids)
+# estimator options the harness gives per pair: lgr's patch ids, and the pose a dataset stores with a pair ("file")
+HARNESS_OPTIONS = ("groups", "transformation")
 
 
 # ----------------------------------------------------------------------------- method specs
@@ -103,7 +104,8 @@ def parse_method_spec(spec: str) -> MethodSpec:
         if key not in types:
             raise ValueError(f"{where}: {name!r} has no option {key!r}; its options are: {', '.join(types)}")
         if key in HARNESS_OPTIONS:
-            raise ValueError(f"{where}: option {key!r} is computed by the harness per pair (see --superpoint)")
+            raise ValueError(f"{where}: option {key!r} is given by the harness per pair (groups: see --superpoint; "
+                             "transformation: the pose the dataset stores with the pair)")
         if key in options:
             raise ValueError(f"{where}: option {key!r} given twice")
         options[key] = _parse_value(value, types[key], f"{where}, option {key}")
