@@ -152,3 +152,29 @@ def test_raw_mode_runs_each_methods_whole_pipeline(tmp_path, capsys):
     capsys.readouterr()
     assert main(["bench", "--dataset", "synthetic-indoor", "--correspondences", "raw", "--inlier-ratio", "0.1"]) == 2
     assert "--inlier-ratio: only with --correspondences gt-outliers" in capsys.readouterr().err
+
+
+def test_standalone_pictures_carry_the_report_titles_and_thresholds(tmp_path, monkeypatch):
+    """cdf.png has the protocol's success thresholds and each picture the RRE / RTE / success title of report.html."""
+    pytest.importorskip("matplotlib")
+    import qreg3d.lab.viz as viz
+    from qreg3d.lab.report import picture_title, thresholds
+
+    seen = {"cdf": [], "titles": []}
+    real_cdfs, real_pictures = viz.save_cdfs, viz.save_before_after
+
+    def cdfs(path, records, *a, **kw):
+        if str(path).endswith("cdf.png"):
+            seen["cdf"].append(kw.get("thresholds"))
+        return real_cdfs(path, records, *a, **kw)
+
+    def pictures(path, source, target, T, title="", *a, **kw):
+        seen["titles"].append(title)
+        return real_pictures(path, source, target, T, title, *a, **kw)
+
+    monkeypatch.setattr(viz, "save_cdfs", cdfs)
+    monkeypatch.setattr(viz, "save_before_after", pictures)
+    run(config(tmp_path, methods=["q"], limit=1))
+    assert seen["cdf"] == [thresholds("3dmatch-rmse")] and seen["cdf"][0]
+    rec = json.loads(next((tmp_path / "out" / "pairs" / "q").glob("*.json")).read_text())
+    assert seen["titles"] == [picture_title(rec)] and "RRE" in seen["titles"][0]

@@ -86,7 +86,10 @@ def test_match_shapes_losses_and_pose_gradients():
 
 
 def test_smoke_training_and_resume(tmp_path, capsys):
-    from qreg3d.lab.train import main
+    from qreg3d.cli import main as cli_main
+
+    def main(argv):  # the one training command line: qreg3d train
+        return cli_main(["train", *argv])
 
     cfg = {"name": "smoke", "steps": 3, "lambda_pose": 0.5, "pose_start": 0, "pose_num": 16,
            "data": {"synthetic_room": 1, "real": False}, "num_source": 64, "num_target": 96,

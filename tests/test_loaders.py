@@ -57,7 +57,7 @@ def check_pair(p: BenchPair):
 # ----------------------------------------------------------------------------- registry
 
 def test_registry_uniform_signature():
-    assert set(DATASETS) == {"3dmatch", "3dlomatch", "kitti", "modelnet", "modellonet", "bunny",
+    assert set(DATASETS) == {"3dmatch", "3dlomatch", "3dmatch-all", "kitti", "modelnet", "modellonet", "bunny",
                              "synthetic-indoor", "synthetic-indoor-lo", "synthetic-lidar", "synthetic-objects",
                              "geotransformer-output"}
     for name, fn in DATASETS.items():

@@ -38,6 +38,34 @@ from .base import Estimate, Problem, timed
 BLOCK_BYTES = 8 * 2**20  # float64 distance block per step while building C / running NMS
 
 
+def _checked_radii(o, threshold: float) -> tuple[float, float]:
+    """(compatibility threshold, NMS radius) of options ``o``, both defaulting to the inlier threshold; ValueError
+    for options outside their ranges."""
+    d_thr = threshold if o.compatibility_threshold is None else float(o.compatibility_threshold)
+    radius = threshold if o.nms_radius is None else float(o.nms_radius)
+    if not (d_thr > 0 and radius >= 0 and 0 < o.seed_ratio <= 1 and 3 <= o.k2 <= o.k1
+            and o.power_iterations >= 1 and o.refine_iterations >= 0):
+        raise ValueError(f"invalid sc2pcr options {o} (need d_thr > 0, nms_radius >= 0, 0 < seed_ratio <= 1, "
+                         f"3 <= k2 <= k1, power_iterations >= 1, refine_iterations >= 0)")
+    return d_thr, radius
+
+
+def _refine(R, t, p, q, tau: float, iterations: int):
+    """SC2-PCR's post-refinement: refit on the inliers until they stop changing -> (R, t, inliers, refits)."""
+    best_R, best_t, previous, refits, best_n = R, t, -1, 0, -1
+    for _ in range(iterations + 1):
+        r2 = squared_residuals(R, t, p, q)
+        inl = r2 < tau**2
+        n = int(inl.sum())
+        if n >= best_n:  # our guard (not in the paper): never end on a refit with fewer inliers
+            best_R, best_t, best_n = R, t, n
+        if n == previous or n < 3 or refits == iterations:
+            break
+        previous, refits = n, refits + 1
+        R, t = kabsch(p[inl], q[inl], 1.0 / (1.0 + r2[inl] / tau**2))
+    return best_R, best_t, best_n, refits
+
+
 @dataclass
 class SC2PCROptions:
     """Options of ``sc2pcr``.
@@ -144,12 +172,7 @@ class SC2PCR:
 
     def estimate(self, problem: Problem, options: SC2PCROptions) -> Estimate:
         o = options
-        d_thr = problem.threshold if o.compatibility_threshold is None else float(o.compatibility_threshold)
-        radius = problem.threshold if o.nms_radius is None else float(o.nms_radius)
-        if not (d_thr > 0 and radius >= 0 and 0 < o.seed_ratio <= 1 and 3 <= o.k2 <= o.k1
-                and o.power_iterations >= 1 and o.refine_iterations >= 0):
-            raise ValueError(f"invalid sc2pcr options {o} (need d_thr > 0, nms_radius >= 0, 0 < seed_ratio <= 1, "
-                             f"3 <= k2 <= k1, power_iterations >= 1, refine_iterations >= 0)")
+        d_thr, radius = _checked_radii(o, problem.threshold)
         p, q, tau = problem.p, problem.q, problem.threshold
         K = len(p)
         k1, k2 = min(o.k1, K), min(o.k2, K)
@@ -185,19 +208,8 @@ class SC2PCR:
             scores = score_hypotheses(R, t, p, q, tau)
             best_R, best_t = R[scores.best], t[scores.best]
 
-        with timed(timings, "refinement"):  # post-refinement: refit on the inliers until they stop changing
-            previous, refits, best_n = -1, 0, -1
-            R_, t_ = best_R, best_t
-            for _ in range(o.refine_iterations + 1):
-                r2 = squared_residuals(R_, t_, p, q)
-                inl = r2 < tau**2
-                n = int(inl.sum())
-                if n >= best_n:  # our guard (not in the paper): never end on a refit with fewer inliers
-                    best_R, best_t, best_n = R_, t_, n
-                if n == previous or n < 3 or refits == o.refine_iterations:
-                    break
-                previous, refits = n, refits + 1
-                R_, t_ = kabsch(p[inl], q[inl], 1.0 / (1.0 + r2[inl] / tau**2))
+        with timed(timings, "refinement"):
+            best_R, best_t, best_n, refits = _refine(best_R, best_t, p, q, tau, o.refine_iterations)
         diagnostics = {"num_correspondences": K, "num_seeds": S, "num_local_maxima": num_maxima,
                        "compatibility_threshold": d_thr, "nms_radius": radius, "k1": k1, "k2": k2,
                        "best_seed": int(seeds[scores.best]), "best_support": float(scores.support[scores.best]),

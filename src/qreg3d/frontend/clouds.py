@@ -48,6 +48,32 @@ class Matches:
                 f"{len(self.dense_target)} points)")
 
 
+def _check_options(features, mutual, checkpoint, max_keypoints, voxel_size, orient_voxels, ratio, top_k) -> dict:
+    """ValueError naming the first option of :func:`match_clouds` that is out of range or does not fit
+    ``features``; returns the keypoint-cap keyword for the front end ({} for "auto")."""
+    if features not in FEATURES:
+        raise ValueError(f"unknown features {features!r}; available: {', '.join(map(repr, FEATURES))}")
+    if checkpoint is not None and features != "learned":
+        raise ValueError("checkpoint= is for features='learned'")
+    if ratio is not None and features != "fpfh":
+        raise ValueError("ratio= is for features='fpfh'")
+    if top_k != 1 and features != "fpfh":
+        raise ValueError("top_k= is for features='fpfh'")
+    check_ratio(ratio)
+    check_top_k(top_k, True if mutual is None else mutual)
+    auto = isinstance(max_keypoints, str) and max_keypoints == "auto"
+    if not (auto or max_keypoints is None or KEYPOINT_CAP.contains(max_keypoints)):
+        raise ValueError(f"max_keypoints must be 'auto', None (all) or {KEYPOINT_CAP.describe()}, "
+                         f"got {max_keypoints!r}")
+    cap = {} if auto else {"max_keypoints": max_keypoints}
+    if not (isinstance(voxel_size, (int, float)) and np.isfinite(voxel_size) and voxel_size > 0):
+        raise ValueError(f"voxel_size must be a positive number, got {voxel_size!r}")
+    if orient_voxels is not None and not (isinstance(orient_voxels, (int, float)) and np.isfinite(orient_voxels)
+                                          and orient_voxels > 0):
+        raise ValueError(f"orient_voxels must be a positive number or None, got {orient_voxels!r}")
+    return cap
+
+
 def match_clouds(source, target, voxel_size: float, *, features: str = "fpfh", mutual: bool | None = None,
                  checkpoint=None, max_keypoints: int | str | None = "auto",
                  orient_voxels: float | None = ORIENT_VOXELS, ratio: float | None = None,
@@ -78,26 +104,7 @@ def match_clouds(source, target, voxel_size: float, *, features: str = "fpfh", m
     Returns:
         :class:`Matches`; ValueError when fewer than 3 matches are found.
     """
-    if features not in FEATURES:
-        raise ValueError(f"unknown features {features!r}; available: {', '.join(map(repr, FEATURES))}")
-    if checkpoint is not None and features != "learned":
-        raise ValueError("checkpoint= is for features='learned'")
-    if ratio is not None and features != "fpfh":
-        raise ValueError("ratio= is for features='fpfh'")
-    if top_k != 1 and features != "fpfh":
-        raise ValueError("top_k= is for features='fpfh'")
-    check_ratio(ratio)
-    check_top_k(top_k, True if mutual is None else mutual)
-    auto = isinstance(max_keypoints, str) and max_keypoints == "auto"
-    if not (auto or max_keypoints is None or KEYPOINT_CAP.contains(max_keypoints)):
-        raise ValueError(f"max_keypoints must be 'auto', None (all) or {KEYPOINT_CAP.describe()}, "
-                         f"got {max_keypoints!r}")
-    cap = {} if auto else {"max_keypoints": max_keypoints}
-    if not (isinstance(voxel_size, (int, float)) and np.isfinite(voxel_size) and voxel_size > 0):
-        raise ValueError(f"voxel_size must be a positive number, got {voxel_size!r}")
-    if orient_voxels is not None and not (isinstance(orient_voxels, (int, float)) and np.isfinite(orient_voxels)
-                                          and orient_voxels > 0):
-        raise ValueError(f"orient_voxels must be a positive number or None, got {orient_voxels!r}")
+    cap = _check_options(features, mutual, checkpoint, max_keypoints, voxel_size, orient_voxels, ratio, top_k)
     source, target = as_points(source, "source"), as_points(target, "target")
     if features == "learned":  # the committed learned matcher (needs torch and Open3D, see README)
         try:

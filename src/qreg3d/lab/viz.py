@@ -71,6 +71,26 @@ def _style(ax, title):
     ax.set_yticks([])
 
 
+def _zoom_panels(axs, target_window, source_window, centre, half, colour) -> None:
+    """The bottom row of :func:`before_after_png`: the zoom square from the top (both clouds) and from the side
+    (the source coloured by its distance to the target)."""
+    t2, t3, _ = target_window
+    s2, s3, m = source_window
+    big = 4.0 if len(s2) < 5000 else 1.5
+    _scatter(axs[0], t2, TARGET, big, alpha=0.6)
+    _scatter(axs[0], s2, SOURCE, big, alpha=0.6)
+    _style(axs[0], f"after, zoom top ({2 * half:.3g} across)")
+    axs[0].set_xlim(centre[0] - half, centre[0] + half)
+    axs[0].set_ylim(centre[1] - half, centre[1] + half)
+    _scatter(axs[1], t3, "0.6", big, alpha=0.4)
+    axs[1].scatter(*s3.T, s=big, linewidths=0, **dict(colour, c=colour["c"][m]))
+    # A scan is flat (KITTI: 25 m across, 3 m high): stretch the vertical so the slab is >= 1/3 as high as wide.
+    height = float(np.ptp(np.r_[t3[:, 1], s3[:, 1]])) if len(t3) + len(s3) else 1.0
+    stretch = max(1.0, 2 * half / max(3 * height, 1e-12))
+    _style(axs[1], "after, zoom side" + (f" (height x{stretch:.0f})" if stretch > 1.5 else ""))
+    axs[1].set_aspect(stretch)
+
+
 def before_after_png(source, target, transformation, title="", max_points=20000, file=None,
                      colours: int | None = None) -> bytes:
     """PNG bytes (also written to ``file``, a path or binary file object, when given) of a registration
@@ -112,21 +132,7 @@ def before_after_png(source, target, transformation, title="", max_points=20000,
     sc = axs[0, 1].scatter(*top(moved).T, s=0.3, linewidths=0, **colour)
     axs[0, 1].add_patch(plt.Rectangle(centre - half, 2 * half, 2 * half, fill=False, ec="k", lw=0.8))
     _style(axs[0, 1], "after, top (square: zoom below)")
-    t2, t3, _ = window(top(tgt), tgt)
-    s2, s3, m = window(top(moved), moved)
-    big = 4.0 if len(s2) < 5000 else 1.5
-    _scatter(axs[1, 0], t2, TARGET, big, alpha=0.6)
-    _scatter(axs[1, 0], s2, SOURCE, big, alpha=0.6)
-    _style(axs[1, 0], f"after, zoom top ({2 * half:.3g} across)")
-    axs[1, 0].set_xlim(centre[0] - half, centre[0] + half)
-    axs[1, 0].set_ylim(centre[1] - half, centre[1] + half)
-    _scatter(axs[1, 1], t3, "0.6", big, alpha=0.4)
-    axs[1, 1].scatter(*s3.T, s=big, linewidths=0, **dict(colour, c=colour["c"][m]))
-    # A scan is flat (KITTI: 25 m across, 3 m high): stretch the vertical so the slab is >= 1/3 as high as wide.
-    height = float(np.ptp(np.r_[t3[:, 1], s3[:, 1]])) if len(t3) + len(s3) else 1.0
-    stretch = max(1.0, 2 * half / max(3 * height, 1e-12))
-    _style(axs[1, 1], "after, zoom side" + (f" (height x{stretch:.0f})" if stretch > 1.5 else ""))
-    axs[1, 1].set_aspect(stretch)
+    _zoom_panels(axs[1], window(top(tgt), tgt), window(top(moved), moved), centre, half, colour)
     cb = fig.colorbar(sc, ax=axs[:, 1], shrink=0.6)
     cb.set_label(f"source: distance to target (red: >= {DISTANCE_SPACINGS:g} spacings = "
                  f"{DISTANCE_SPACINGS * spacing:.3g})", fontsize=8)
@@ -134,13 +140,19 @@ def before_after_png(source, target, transformation, title="", max_points=20000,
     buf = io.BytesIO()
     _save(fig, buf, colours)
     data = buf.getvalue()
-    if file is not None:
-        if isinstance(file, (str, Path)):
-            Path(file).parent.mkdir(parents=True, exist_ok=True)
-            Path(file).write_bytes(data)
-        else:
-            file.write(data)
+    _write(file, data)
     return data
+
+
+def _write(file, data: bytes) -> None:
+    """Write ``data`` to ``file``: a path (its folder created) or a binary file object; None: nowhere."""
+    if file is None:
+        return
+    if isinstance(file, (str, Path)):
+        Path(file).parent.mkdir(parents=True, exist_ok=True)
+        Path(file).write_bytes(data)
+    else:
+        file.write(data)
 
 
 def save_before_after(path, source, target, transformation, title="", max_points=20000):

@@ -7,7 +7,7 @@ from pathlib import Path
 from ...data.safe_pickle import load_torch
 from .network import Matcher
 
-CHECKPOINT_DIR = Path(__file__).resolve().parent.parent / "checkpoints"
+CHECKPOINT_DIR = Path(__file__).resolve().parents[2] / "checkpoints"  # src/qreg3d/checkpoints (package data)
 DEFAULT_CHECKPOINT = CHECKPOINT_DIR / "matcher_qreg.pt"
 
 __all__ = ["CHECKPOINT_DIR", "DEFAULT_CHECKPOINT", "load_matcher"]

@@ -102,7 +102,7 @@ def benchmark(cfg: BenchConfig, echo: bool = True) -> BenchResult:
     summaries = {m: metrics.summarize(records[m], protocol) for m in labels if records[m]}
     write_tables(cfg, protocol, summaries, echo)
     write_stage_table(cfg, records, echo)
-    write_plots(cfg, records, pairs)
+    write_plots(cfg, records, pairs, protocol)
     from ..report import write_report  # OUT/report.html (report engineer's hook; docs/report.md)
 
     write_report(cfg.out, protocol, records, pairs, cfg.pictures)

@@ -67,21 +67,24 @@ def write_stage_table(cfg, records, echo=True):
         print("\n" + md)
 
 
-def write_plots(cfg, records, pairs):
+def write_plots(cfg, records, pairs, protocol: str | None = None):
+    """``cdf.png`` (the success threshold of ``protocol`` dashed, as in report.html) and the before/after pictures
+    of the first ``cfg.pictures`` pairs, titled with RRE / RTE / success as in report.html."""
     if not any(records.values()):
         return
     try:
+        from ..report import picture_title, thresholds
         from ..viz import save_before_after, save_cdfs
     except ImportError:
         return
     out = Path(cfg.out)
     try:
-        save_cdfs(out / "cdf.png", records)
+        save_cdfs(out / "cdf.png", records, thresholds=thresholds(protocol, pairs) if protocol else None)
         for pr in pairs[: cfg.pictures]:
             for m, recs in records.items():
                 rec = next((r for r in recs if r["pair"] == pr.name), None)
                 if rec is not None:
                     save_before_after(out / "pictures" / f"{_safe(pr.name)}_{_safe(m)}.png", pr.source, pr.target,
-                                      np.array(rec["transformation"]), f"{pr.name}: {m}")
+                                      np.array(rec["transformation"]), picture_title(rec))
     except ImportError as e:
         print(f"no plots written: {e}", file=sys.stderr)
