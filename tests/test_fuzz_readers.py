@@ -291,7 +291,7 @@ def test_ply_declaring_fewer_vertices_than_it_holds(tmp_path):
     a = tmp_path / "a.ply"
     a.write_text("ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\n"
                  "property float z\nend_header\n1 2 3\n4 5 6\n7 8 9\n")
-    _err(read_points, a, r"3 data lines, more than the 2 the header declares")
+    _err(read_points, a, r"3 data lines, the header declares 2")
 
 
 @pytest.mark.parametrize("header, body", [
@@ -321,7 +321,7 @@ def test_npy_header_declaring_a_huge_shape(tmp_path):
     f.write_bytes(_npy_bytes("<f8", False, (10 ** 11, 3), b"\x00" * 96))
     tracemalloc.start()
     try:
-        _err(read_points, f, r"truncated .npy data: shape \(100000000000, 3\)")
+        _err(read_points, f, r"\.npy shape \(100000000000, 3\) of float64 needs 2400000000000 data bytes, the file holds 96 \(truncated\)")
     finally:
         peak = tracemalloc.get_traced_memory()[1]
         tracemalloc.stop()
@@ -390,8 +390,11 @@ def test_pcd_header_values_are_checked(tmp_path, header, match):
 def test_pcd_binary_with_more_points_than_declared(tmp_path):
     f = tmp_path / "p.pcd"
     write_points(f, np.zeros((50, 3)))
-    f.write_bytes(f.read_bytes().replace(b"POINTS 50", b"POINTS 10"))
+    f.write_bytes(f.read_bytes().replace(b"POINTS 50", b"POINTS 10").replace(b"WIDTH 50", b"WIDTH 10"))
     _err(read_points, f, "480 bytes after the end of the PCD binary data")
+    write_points(f, np.zeros((50, 3)))
+    f.write_bytes(f.read_bytes().replace(b"POINTS 50", b"POINTS 10"))
+    _err(read_points, f, r"WIDTH x HEIGHT = 50 x 1 differs from POINTS 10")
 
 
 @pytest.mark.parametrize("meta, match", [

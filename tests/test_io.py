@@ -153,10 +153,11 @@ def test_binary_ply_mixed_types(tmp_path, pts, order):
 
 def test_binary_ply_list_element_before_vertex(tmp_path, pts):
     v = np.zeros(len(pts), [("x", "<f4"), ("y", "<f4"), ("z", "<f4")])
+    v["x"], v["y"], v["z"] = pts.astype("<f4").T
     f = tmp_path / "c.ply"
     _binary_ply(f, "<", v, "element face 1\nproperty list uchar int vertex_indices\n",
                 b"\x01\x00\x00\x00\x00")
-    assert_io_error(f, "list properties")
+    np.testing.assert_array_equal(read_points(f), pts.astype("<f4"))  # the face list is walked, then the vertices read
 
 
 def test_ascii_pcd_multi_count_fields(tmp_path, pts):

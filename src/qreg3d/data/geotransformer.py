@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .io import PointCloudIOError, _load_array
+from .io import PointCloudIOError, load_array as _load_array
 from .pairs import BenchPair
 
 REQUIRED_KEYS = ("ref_points", "src_points", "ref_corr_points", "src_corr_points", "corr_scores", "transform",

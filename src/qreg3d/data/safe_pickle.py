@@ -205,8 +205,25 @@ for _core in ("numpy.core", "numpy._core"):
 # The pure-Python unpickler, on an in-memory buffer: a declared length never allocates more than the
 # file holds (the C unpickler allocates a BINBYTES8 length or a memo index before reading), and its
 # dispatch table lets BUILD be restricted.
+def _counted(op):
+    """An opcode handler that first counts itself against the budget (opcodes, MARK depth)."""
+    def run(self):
+        self.ops += 1
+        if self.ops > self.budget.max_pickle_opcodes or len(self.metastack) > self.budget.max_pickle_marks:
+            raise _OverBudget(f"more than {self.budget.max_pickle_opcodes} opcodes or "
+                              f"{self.budget.max_pickle_marks} nested marks")
+        op(self)
+    return run
+
+
+class _OverBudget(pickle.UnpicklingError):
+    """The pickle runs past the opcode budget (:class:`qreg3d.data.budget.Budget`)."""
+
+
 class _Unpickler(pickle._Unpickler):
     dispatch = dict(pickle._Unpickler.dispatch)
+    ops = 0
+    budget = None
 
     def find_class(self, module, name):
         key = f"{module}.{name}"
@@ -236,6 +253,7 @@ class _Unpickler(pickle._Unpickler):
             raise _Refused(f"state of a {type(inst).__name__}")
 
     dispatch[pickle.BUILD[0]] = _load_build
+    dispatch = {k: _counted(v) for k, v in dispatch.items()}
 
 
 def _check_array_state(arr, state):
@@ -265,8 +283,15 @@ def loads(data: bytes, count: int = 1) -> list:
     Raises ``_Refused`` (a ``pickle.UnpicklingError``) for anything outside :data:`ALLOWED_GLOBALS`,
     and whatever a malformed stream raises; use :func:`load_pickle` for one named error.
     """
-    f = io.BytesIO(data)
-    return [_Unpickler(f, encoding="latin1").load() for _ in range(count)]
+    from .budget import limits
+
+    f, out, ops = io.BytesIO(data), [], 0
+    for _ in range(count):
+        u = _Unpickler(f, encoding="latin1")
+        u.ops, u.budget = ops, limits()
+        out.append(u.load())
+        ops = u.ops
+    return out
 
 
 def load_pickle(path, count: int = 1, what: str = "pickle", data: bytes | None = None) -> list:
@@ -288,6 +313,8 @@ def load_pickle(path, count: int = 1, what: str = "pickle", data: bytes | None =
         return loads(data, count)
     except _Refused as e:
         raise UnsafeFileError(path, e.name) from None
+    except _OverBudget as e:
+        raise PointCloudIOError(f"{path}: {what} is over the budget for one file ({e})") from None
     except Exception as e:  # noqa: BLE001 - whatever a malformed stream raises, it is a bad file
         raise PointCloudIOError(f"{path}: not a valid {what} ({one_line(e)})") from None
 
