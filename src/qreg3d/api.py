@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .checks import as_points, check_scores, correspondence_points, integer, real_number
+from .checks import as_points, check_scores, check_threshold, correspondence_points, integer
 from .confidence import RELIABLE_CONFIDENCE, assess_pose, match_normals
 from .estimators import Problem, get_estimator
 from .features import ORIENT_VOXELS, match_clouds
@@ -165,9 +165,7 @@ def _inlier_threshold(inlier_threshold, source, target, trees) -> float:
         if inlier_threshold <= 0:
             raise ValueError("inlier_threshold: cannot derive a default, the clouds have no distinct points "
                              "(every sampled point coincides with all its neighbours); pass inlier_threshold=")
-    elif not np.isfinite(real_number(inlier_threshold, "inlier_threshold")) or inlier_threshold <= 0:
-        raise ValueError(f"inlier_threshold must be a positive finite number, got {inlier_threshold!r}")
-    return float(inlier_threshold)
+    return check_threshold(inlier_threshold, "inlier_threshold")
 
 
 def _low_confidence_message(trust) -> str:

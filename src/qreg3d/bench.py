@@ -507,12 +507,15 @@ def benchmark(cfg: BenchConfig, echo: bool = True) -> BenchResult:
     return BenchResult(protocol, [p.name for p in pairs if p.name in finished], records, summaries)
 
 
-def view_pair(cfg: BenchConfig, name: str, *, host: str = "127.0.0.1", port: int = 8080, block: bool = True):
+def view_pair(cfg: BenchConfig, name: str, *, host: str = "127.0.0.1", port: int = 8080, block: bool = True,
+              allow_remote: bool = False):
     """``qreg3d bench ... --view NAME``: one pair of the dataset in the browser (:func:`qreg3d.viewer.serve`),
     registered by the first method of ``cfg.methods`` on exactly the correspondences the benchmark gives it (same
     seed, threshold and options).  ``name``: the pair's name (as in the per-pair records) or its index in the
     dataset.  Returns the viser server (``block=False``) or None."""
-    from .viewer import _viser, serve
+    from .viewer import _viser, check_address, serve
+
+    check_address(host, port, allow_remote)
 
     _viser()  # a missing extra fails before any work
     protocol = cfg.protocol or DEFAULT_PROTOCOL.get(cfg.dataset, "3dmatch-rmse")
@@ -531,13 +534,15 @@ def view_pair(cfg: BenchConfig, name: str, *, host: str = "127.0.0.1", port: int
         T, err, _, _ = register_raw_pair(pair, spec, feature_voxel(cfg, pair), threshold, index)
         if err:
             raise ValueError(f"--view {name}: {spec.label}: {err}")
-        return serve(T, pair.source, pair.target, None, host=host, port=port, block=block, inlier_threshold=threshold)
+        return serve(T, pair.source, pair.target, None, host=host, port=port, block=block, inlier_threshold=threshold,
+                     allow_remote=allow_remote)
     p, q, scores = make_correspondences(cfg, pair, index)
     res = register_matches(pair, p, q, scores, spec, threshold, index, cfg.superpoint)
     errors = metrics.PROTOCOLS[protocol](res.transformation, pair)
     sys.stderr.write(f"{pair.name}: {spec.label}: " + ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else
                                                               f"{k} {v}" for k, v in errors.items()) + "\n")
-    return serve(res, pair.source, pair.target, (p, q), host=host, port=port, block=block)
+    return serve(res, pair.source, pair.target, (p, q), host=host, port=port, block=block,
+                 allow_remote=allow_remote)
 
 
 def check_config(cfg: BenchConfig, protocol: str | None = None) -> None:

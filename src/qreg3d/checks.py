@@ -10,7 +10,7 @@ import numpy as np
 from .estimators import get_estimator, methods, required_options
 
 __all__ = ["Bounds", "NEIGHBOURS", "NON_NEGATIVE", "NON_NEGATIVE_INT", "NUM_CORRESPONDENCES", "POSITIVE", "POSITIVE_INT", "RATIO",
-           "as_points", "check_method", "check_scores", "cli_methods", "correspondence_points", "integer",
+           "as_points", "check_method", "check_scores", "check_threshold", "cli_methods", "correspondence_points", "integer",
            "real_number"]
 
 
@@ -155,8 +155,33 @@ def correspondence_points(correspondences, source: np.ndarray, target: np.ndarra
     return source[c[:, 0]], target[c[:, 1]]
 
 
+# Scoring sums the match weights in float32 (max 3.4e38) and squares thresholds (float64 max 1.8e308, float32
+# 3.4e38 for tau^2): inputs outside these ranges would overflow inside the scoring instead of being refused here.
+MAX_SCORE_SUM = 1e30
+THRESHOLD_RANGE = (1e-15, 1e15)
+
+
+def check_threshold(x, name: str = "inlier_threshold") -> float:
+    """A positive finite distance inside ``THRESHOLD_RANGE`` (its square must survive float32), else ValueError.
+
+    Example:
+        >>> check_threshold(0.05)
+        0.05
+    """
+    x = real_number(x, name)
+    low, high = THRESHOLD_RANGE
+    if not np.isfinite(x) or x <= 0:
+        raise ValueError(f"{name} must be a positive finite number, got {x!r}")
+    if not low <= x <= high:
+        raise ValueError(f"{name}={x:g} is outside [{low:g}, {high:g}]: its square cannot be carried through the "
+                         "float32 scoring; rescale the clouds (e.g. to metres)")
+    return x
+
+
 def check_scores(scores, num: int) -> np.ndarray | None:
-    """(num,) float64 non-negative finite match confidences, or None; ValueError naming the problem."""
+    """(num,) float64 non-negative finite match confidences, or None; ValueError naming the problem.
+
+    Their sum may not exceed ``MAX_SCORE_SUM`` (the scoring adds them up in float32)."""
     if scores is None:
         return None
     scores = np.asarray(scores, dtype=np.float64).reshape(-1) if np.ndim(scores) else None
@@ -164,5 +189,8 @@ def check_scores(scores, num: int) -> np.ndarray | None:
         raise ValueError(f"scores: expected shape ({num},), got {np.shape(scores)}")
     if not np.isfinite(scores).all() or (scores < 0).any():
         raise ValueError("scores: must be finite and non-negative")
+    if scores.sum() > MAX_SCORE_SUM:
+        raise ValueError(f"scores: their sum {scores.sum():.3g} exceeds {MAX_SCORE_SUM:g}, more than the float32 "
+                         "scoring can add up; divide them by their maximum (only their ratios matter)")
     return scores
 

@@ -12,7 +12,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 
 from . import api
 from .checks import (NEIGHBOURS, NON_NEGATIVE_INT, NUM_CORRESPONDENCES, POSITIVE, POSITIVE_INT, RATIO,
@@ -146,7 +145,7 @@ def _check_register(args) -> None:
 
 
 def _register(args) -> int:
-    from .data.io import read_correspondences, read_points
+    from .data.io import read_correspondences, read_points, read_scores
 
     _check_register(args)
     source, target = read_points(args.source), read_points(args.target)
@@ -157,10 +156,7 @@ def _register(args) -> int:
         return _write_result(args, res, res.diagnostics["num_matches"])
     c = read_correspondences(args.correspondences)
     corr = (c[:, :3], c[:, 3:]) if c.shape[1] == 6 else c
-    scores = None
-    if args.scores:
-        scores = np.loadtxt(args.scores, dtype=np.float64, ndmin=1) if not args.scores.endswith(".npy") \
-            else np.load(args.scores)
+    scores = None if not args.scores else read_scores(args.scores)  # the checked readers, like every file
     res = api.register(source, target, corr, scores=scores, **common)
     return _write_result(args, res, len(c))
 
@@ -200,7 +196,7 @@ def _bench(args) -> int:
     if args.view is not None:  # one pair in the browser instead of the benchmark
         from .bench import view_pair
 
-        view_pair(cfg, args.view, host=args.host, port=args.port)
+        view_pair(cfg, args.view, host=args.host, port=args.port, allow_remote=args.allow_remote)
         return 0
     try:
         run(cfg)
@@ -330,9 +326,10 @@ Clouds are subsampled to {VIEW_MAX_POINTS} points each for the browser (docs/vie
 
 def _view(args) -> int:
     from .data.io import read_correspondences, read_points, read_transform
-    from .viewer import _viser, prepare, serve
+    from .viewer import _viser, check_address, prepare, serve
 
-    _viser()  # a missing extra fails before any work
+    _viser()  # a missing extra or a bad address fails before any work
+    check_address(args.host, args.port, args.allow_remote)
     if args.correspondences is not None and args.voxel_size is not None:
         raise ValueError("--correspondences/-c and --voxel-size: give one (matches from a file, or FPFH matches "
                          "computed from the clouds)")
@@ -341,8 +338,21 @@ def _view(args) -> int:
     pose = None if args.transformation is None else read_transform(args.transformation)
     result, matches = prepare(source, target, correspondences=corr, voxel_size=args.voxel_size,
                               transformation=pose, method=args.method)
-    serve(result, source, target, matches, host=args.host, port=args.port, block=True)
+    serve(result, source, target, matches, host=args.host, port=args.port, block=True,
+          allow_remote=args.allow_remote)
     return 0
+
+
+def _add_address(parser, prefix: str) -> None:
+    """--host / --port / --allow-remote of ``view`` and ``bench --view``, checked at parse time."""
+    from .viewer import PORT, host_name
+
+    parser.add_argument("--host", type=host_name, default="127.0.0.1", help=f"{prefix}address to listen on "
+                        "(default: 127.0.0.1, this machine only; others need --allow-remote)")
+    parser.add_argument("--port", type=PORT, default=8080, help=f"{prefix}port 0-65535 (default: 8080; the next "
+                        "free one if taken; 0: any free port)")
+    parser.add_argument("--allow-remote", action="store_true", help=f"{prefix}allow a non-loopback --host such as "
+                        "0.0.0.0: anyone who can reach that address sees the clouds")
 
 
 def _add_view(command, method_help) -> None:
@@ -354,10 +364,7 @@ def _add_view(command, method_help) -> None:
     v.add_argument("--method", "-m", type=_method, default="qreg", help=method_help)
     v.add_argument("--transformation", "-T", type=_existing_file, default=None,
                    help="show this 4x4 source->target pose (text or .npy) instead of registering")
-    v.add_argument("--host", default="127.0.0.1", help="address to listen on (default: 127.0.0.1, this machine "
-                   "only; 0.0.0.0 exposes the page to the network)")
-    v.add_argument("--port", type=NON_NEGATIVE_INT, default=8080, help="port (default: 8080; the next free one "
-                   "if taken)")
+    _add_address(v, "")
     v.set_defaults(run=_view)
 # ---- end of qreg3d view ---------------------------------------------------------------------------------
 
@@ -420,8 +427,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--view", metavar="PAIR", default=None, help="instead of the benchmark: register one pair (its "
                    "name in the per-pair records, or its index) with the first method and show it in the browser "
                    "(qreg3d view; needs viser)")
-    b.add_argument("--host", default="127.0.0.1", help="with --view: address to listen on (default: 127.0.0.1)")
-    b.add_argument("--port", type=NON_NEGATIVE_INT, default=8080, help="with --view: port (default: 8080)")
+    _add_address(b, "with --view: ")
     b.set_defaults(run=_bench)
 
     t = command("train", "train the learned matcher (needs torch==2.13.0)")

@@ -8,11 +8,18 @@ responsive (docs/viewer.md).
 """
 from __future__ import annotations
 
+import argparse
+import errno
+import ipaddress
+import re
+import socket
+import sys
+import threading
 import time
 
 import numpy as np
 
-from .checks import as_points, correspondence_points
+from .checks import Bounds, as_points, correspondence_points
 from .geometry import transform_points
 from .preprocess import median_spacing
 from .scoring import squared_residuals
@@ -20,6 +27,85 @@ from .scoring import squared_residuals
 MAX_POINTS = 200_000  # per cloud sent to the browser (a 3DMatch fragment at 2.5 cm is ~30-150k)
 MAX_LINES = 2_000  # per kind (inlier / outlier correspondences)
 COLOURS = {"target": (40, 110, 235), "source": (255, 140, 0), "inlier": (30, 200, 60), "outlier": (220, 30, 30)}
+
+
+PORT = Bounds(int, 0, high=65535)  # argparse type of --port (0: any free port)
+START_TIMEOUT = 10.0  # seconds the server may take to start (viser waits forever when its thread dies)
+_HOST_CHARS = re.compile(r"[A-Za-z0-9._:%\-\[\]]{1,253}")
+
+
+def host_name(text: str) -> str:
+    """argparse type of --host: a host name or an IP address (an empty host would bind every interface)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("an empty host binds every interface; give 127.0.0.1 (this machine) or "
+                                         "0.0.0.0 with --allow-remote")
+    if not _HOST_CHARS.fullmatch(text):
+        raise argparse.ArgumentTypeError(f"not a host name or IP address: {text!r}")
+    return text.strip("[]")
+
+
+def _resolve(host: str, port: int, timeout: float = 3.0) -> list:
+    """getaddrinfo in a thread, so that a slow resolver cannot hang the command; ValueError naming the host."""
+    out = {}
+
+    def work():
+        try:
+            out["ok"] = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
+        except (OSError, UnicodeError, OverflowError) as e:
+            out["err"] = e
+    t = threading.Thread(target=work, daemon=True)
+    t.start()
+    t.join(timeout)
+    if "ok" in out:
+        return out["ok"]
+    why = out["err"] if "err" in out else f"no answer within {timeout:g} s"
+    raise ValueError(f"--host {host}: cannot resolve it ({why})")
+
+
+def check_address(host: str, port: int, allow_remote: bool = False) -> None:
+    """Refuse (ValueError, one line) a port outside 0-65535, a host that does not resolve, one that is not this
+    machine's, and a non-loopback host without ``allow_remote``; warn on stderr who can see the page otherwise.
+
+    Example:
+        >>> check_address("127.0.0.1", 0)
+    """
+    host = host_name(host) if isinstance(host, str) else host
+    PORT.check("port", port)
+    addrs = _resolve(host, port)
+    remote = [a[4][0] for a in addrs if not ipaddress.ip_address(a[4][0].split("%")[0]).is_loopback]
+    if remote and not allow_remote:
+        raise ValueError(f"--host {host}: {remote[0]} is not loopback, so anyone who can reach it would see the "
+                         "clouds; add --allow-remote to mean that (or ssh -L 8080:localhost:8080 instead)")
+    for family, kind, proto, _, addr in addrs:
+        with socket.socket(family, kind, proto) as s:
+            try:
+                s.bind(addr)
+            except OSError as e:
+                if e.errno != errno.EADDRINUSE:  # a busy port: viser takes the next free one
+                    raise ValueError(f"--host {host} --port {port}: cannot listen there "
+                                     f"({e.strerror or e})") from None
+    if remote:
+        print(f"warning: serving on {host}:{port} ({', '.join(sorted(set(remote)))}): anyone who can reach this "
+              "machine on that port can see these clouds", file=sys.stderr, flush=True)
+
+
+def _start(viser, host: str, port: int, verbose: bool):
+    """``viser.ViserServer`` started in a thread and waited for at most START_TIMEOUT s: when its server thread
+    dies (a port it cannot bind) the constructor never returns."""
+    out = {}
+
+    def work():
+        try:
+            out["server"] = viser.ViserServer(host=host, port=port, label="qreg3d view", verbose=verbose)
+        except Exception as e:  # noqa: BLE001 - reported in one line below
+            out["err"] = e
+    t = threading.Thread(target=work, daemon=True)
+    t.start()
+    t.join(START_TIMEOUT)
+    if "server" in out:
+        return out["server"]
+    why = out.get("err", f"no answer within {START_TIMEOUT:g} s")
+    raise ValueError(f"--host {host} --port {port}: the viewer's server did not start ({why})")
 
 
 def _viser():
@@ -110,7 +196,7 @@ def prepare(source, target, *, correspondences=None, voxel_size=None, transforma
 
 def serve(result, source, target, correspondences=None, *, host: str = "127.0.0.1", port: int = 8080,
           block: bool = True, max_points: int = MAX_POINTS, max_lines: int = MAX_LINES, inlier_threshold=None,
-          verbose: bool = True):
+          verbose: bool = True, allow_remote: bool = False):
     """Serve an interactive 3D page of a registration; returns the ``viser.ViserServer``.
 
     Args:
@@ -122,11 +208,14 @@ def serve(result, source, target, correspondences=None, *, host: str = "127.0.0.
         host, port: where to listen (viser takes the next free port if ``port`` is busy; ``port=0``: any
             free port; ``server.get_port()`` says which).  block: serve until Ctrl-C, then stop the server;
             False: return at once (the server runs in a background thread; call ``server.stop()``).
+        allow_remote: bind a non-loopback host (ValueError without it); :func:`check_address` checks the
+            address before anything is served.
         max_points: per-cloud cap for the browser.  max_lines: per-kind cap of drawn correspondences.
         inlier_threshold: with a bare matrix: the inlier distance (default: 5 x the larger median spacing,
             the rule of :func:`qreg3d.register`).
     """
     viser = _viser()
+    check_address(host, port, allow_remote)
     source, target = as_points(source, "source"), as_points(target, "target")
     p = q = None
     if correspondences is not None:
@@ -149,7 +238,7 @@ def serve(result, source, target, correspondences=None, *, host: str = "127.0.0.
     src, tgt = _subsample(source, max_points), _subsample(target, max_points)
     moved = transform_points(T, src)
     size = 0.9 * max(median_spacing(tgt), median_spacing(src), 1e-6)  # about one spacing: a closed surface
-    server = viser.ViserServer(host=host, port=port, label="qreg3d view", verbose=verbose)
+    server = _start(viser, host, port, verbose)
     scene = server.scene
     common = dict(point_size=size, point_shading="flat", precision="float32")
     clouds = {"target": scene.add_point_cloud("/target", tgt.astype(np.float32), COLOURS["target"], **common),
@@ -206,4 +295,5 @@ def serve(result, source, target, correspondences=None, *, host: str = "127.0.0.
             server.stop()
     return server
 
-__all__ = ["COLOURS", "MAX_LINES", "MAX_POINTS", "prepare", "serve", "summary_markdown"]
+__all__ = ["COLOURS", "MAX_LINES", "MAX_POINTS", "PORT", "check_address", "host_name", "prepare", "serve",
+           "summary_markdown"]
