@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import io
 import json
 import shutil
 import sys
@@ -33,6 +34,7 @@ import numpy as np
 
 from .. import api
 from . import metrics
+from . import records as rec_io
 from ..checks import NON_NEGATIVE, NON_NEGATIVE_INT, NUM_CORRESPONDENCES, POSITIVE, POSITIVE_INT, RATIO
 from ..estimators import check_method, get_estimator, methods, required_options
 
@@ -360,10 +362,11 @@ def run_pair(cfg: BenchConfig, protocol: str, pair, index: int) -> dict:
     instead of recomputed where they exist)."""
     out = {}
     specs = [parse_method_spec(m) for m in cfg.methods]
-    todo = [s for s in specs if not _record_path(cfg, s.label, pair).exists()]
-    for s in specs:
-        if s not in todo:
-            out[s.label] = json.loads(_record_path(cfg, s.label, pair).read_text())
+    for s in specs:  # a record on disk is checked and rescored from its pose; a bad one is named and re-run
+        rec = _saved_record(cfg, s.label, pair)
+        if rec is not None:
+            out[s.label] = rec_io.rescore(rec, metrics.PROTOCOLS[protocol], pair)
+    todo = [s for s in specs if s.label not in out]
     if not todo:
         return out
     threshold = inlier_threshold(cfg)
@@ -398,7 +401,18 @@ def _write_record(cfg, protocol, pair, spec, T, error, seconds, extra) -> dict:
                 for k, v in metrics.PROTOCOLS[protocol](T, pair).items()})
     path = _record_path(cfg, spec.label, pair)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(rec, indent=1, default=float))
+    rec_io.atomic_write(path, json.dumps(rec, indent=1, default=float))
+    return rec
+
+
+def _saved_record(cfg, label, pair, warn: bool = True) -> dict | None:
+    """The valid record of ``label`` on ``pair`` under ``cfg.out``, or None (absent, or bad: named on stderr)."""
+    path = _record_path(cfg, label, pair)
+    if not path.exists():
+        return None
+    rec, why = rec_io.check_record(path, pair.name, label)
+    if why is not None and warn:
+        sys.stderr.write(f"\n{path}: {why}; re-running it\n")
     return rec
 
 
@@ -444,7 +458,7 @@ def map_pairs(cfg: BenchConfig, protocol: str, pairs):
 
 def pending_methods(cfg: BenchConfig, pair) -> list[str]:
     """The method specs of ``cfg.methods`` with no record for ``pair`` yet (the resume unit)."""
-    return [m for m in cfg.methods if not _record_path(cfg, parse_method_spec(m).label, pair).exists()]
+    return [m for m in cfg.methods if _saved_record(cfg, parse_method_spec(m).label, pair, warn=False) is None]
 
 
 def run(cfg: BenchConfig) -> dict:
@@ -478,23 +492,33 @@ def benchmark(cfg: BenchConfig, echo: bool = True) -> BenchResult:
                 path.unlink(missing_ok=True)
     out.mkdir(parents=True, exist_ok=True)
     if not (out / "config.json").exists():
-        (out / "config.json").write_text(json.dumps(settings, indent=1, sort_keys=True) + "\n")
-    (out / "run.json").write_text(json.dumps(run_config(cfg, protocol), indent=1) + "\n")
+        rec_io.atomic_write(out / "config.json", json.dumps(settings, indent=1, sort_keys=True) + "\n")
+    rec_io.atomic_write(out / "run.json", json.dumps(run_config(cfg, protocol), indent=1) + "\n")
     labels = [parse_method_spec(m).label for m in cfg.methods]
-    records = {m: [] for m in labels}
+    with rec_io.StopAtBoundary() as stop:  # Ctrl-C: finish the pair in progress, write the tables, then stop
+        return _run_and_write(cfg, protocol, pairs, labels, stop, echo)
+
+
+def _run_and_write(cfg, protocol, pairs, labels, stop, echo) -> BenchResult:
+    """The loop over the pairs (stopping at a pair boundary when ``stop.requested``) and the outputs."""
+    recs_by = {m: [] for m in labels}
     start, done, interrupted = time.perf_counter(), 0, False
     try:
         for pr, recs in map_pairs(cfg, protocol, pairs):
             for m, rec in recs.items():
-                records[m].append(rec)
+                recs_by[m].append(rec)
             done += 1
-            _progress(done, len(pairs), pr.name, records, labels, start)
-    except KeyboardInterrupt:  # keep what is done: the per-pair JSON files are already on disk
+            _progress(done, len(pairs), pr.name, recs_by, labels, start)
+            if stop.requested:
+                break
+    except KeyboardInterrupt:  # a second Ctrl-C (or one outside the main thread): the records are on disk
         interrupted = True
+    interrupted = interrupted or (stop.requested and done < len(pairs))
+    if interrupted:
         sys.stderr.write("\ninterrupted: writing tables for the pairs done so far; rerun to resume\n")
     sys.stderr.write("\n")
     order = {p.name: k for k, p in enumerate(pairs)}  # pairs finish in any order: back to pair order
-    records = {m: sorted(recs, key=lambda r: order[r["pair"]]) for m, recs in records.items()}
+    records = {m: sorted(recs, key=lambda r: order[r["pair"]]) for m, recs in recs_by.items()}
     summaries = {m: metrics.summarize(records[m], protocol) for m in labels if records[m]}
     write_tables(cfg, protocol, summaries, echo)
     write_stage_table(cfg, records, echo)
@@ -647,9 +671,10 @@ def write_tables(cfg, protocol, summaries, echo=True):
     stat = next(iter(summaries.values())).get("rre_stat", "") if summaries else ""
     md = f"{cfg.dataset}, correspondences: {cfg.correspondences}, protocol: {protocol} (RRE/RTE: {stat})\n\n" \
          + markdown_table(header, rows)
-    (out / "table.md").write_text(md + "\n")
-    with open(out / "table.csv", "w", newline="") as f:
-        csv.writer(f).writerows([header] + rows)
+    rec_io.atomic_write(out / "table.md", md + "\n")
+    text = io.StringIO(newline="")
+    csv.writer(text).writerows([header] + rows)
+    rec_io.atomic_write(out / "table.csv", text.getvalue())
     if echo:
         print(md)
 
@@ -671,7 +696,7 @@ def write_stage_table(cfg, records, echo=True):
     """stages.md: median ms per estimator stage and method (from each result's ``timings``)."""
     rows = [[m, s, f"{1000 * v:.1f}"] for m, st in stage_times(records).items() for s, v in st.items()]
     md = "median time per estimator stage (ms, over pairs)\n\n" + markdown_table(["method", "stage", "median ms"], rows)
-    (Path(cfg.out) / "stages.md").write_text(md + "\n")
+    rec_io.atomic_write(Path(cfg.out) / "stages.md", md + "\n")
     if echo:
         print("\n" + md)
 

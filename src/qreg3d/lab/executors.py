@@ -150,6 +150,8 @@ def run_in_scratch(run_pair, cfg, protocol, pair, index) -> dict[str, bytes]:
 
 def write_outputs(out, files: dict[str, bytes]) -> None:
     """Write a worker's files under ``out`` (each atomically: a half-written record never looks done)."""
+    from .records import atomic_write
+
     out = Path(out)
     for rel, data in files.items():
         parts = PurePosixPath(rel).parts
@@ -157,9 +159,7 @@ def write_outputs(out, files: dict[str, bytes]) -> None:
             raise ValueError(f"a worker returned the output path {rel!r}, outside the output folder")
         path = out.joinpath(*parts)
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".part")
-        tmp.write_bytes(data)
-        os.replace(tmp, path)
+        atomic_write(path, data)  # temp file + fsync + rename, as the serial path
 
 __all__ = ["EXECUTORS", "RETRIES", "SCHEDULER_PROTOCOLS", "check_executor", "map_pairs", "run_in_scratch",
            "write_outputs"]

@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .records import atomic_write
+
 MAX_PICTURES = 6  # per-pair before/after pictures in the report (pair x method results, failures first)
 PICTURE_POINTS = 10_000  # points per cloud in a report picture (a 110 dpi PNG of 20k points is ~0.5 MB)
 PNG_COLOURS = 128  # palette PNGs: ~0.1 MB a picture instead of ~0.3 MB (a report of 6 stays < 1 MB)
@@ -150,7 +152,7 @@ def write_report(out, protocol: str, records: dict, pairs, pictures: int | None 
     page = ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>qreg3d bench report</title>"
             f"<style>{STYLE}</style></head><body>\n" + "\n".join(parts) + "\n</body></html>\n")
     path = out / "report.html"
-    path.write_text(page)
+    atomic_write(path, page)
     return path
 
 __all__ = ["MAX_PICTURES", "PICTURE_POINTS", "PNG_COLOURS", "STYLE", "SUCCESS_THRESHOLDS", "markdown_tables",
