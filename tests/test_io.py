@@ -156,7 +156,7 @@ def test_binary_ply_list_element_before_vertex(tmp_path, pts):
     v["x"], v["y"], v["z"] = pts.astype("<f4").T
     f = tmp_path / "c.ply"
     _binary_ply(f, "<", v, "element face 1\nproperty list uchar int vertex_indices\n",
-                b"\x01\x00\x00\x00\x00")
+                b"\x03" + np.arange(3, dtype="<i4").tobytes())
     np.testing.assert_array_equal(read_points(f), pts.astype("<f4"))  # the face list is walked, then the vertices read
 
 

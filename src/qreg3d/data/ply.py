@@ -131,6 +131,12 @@ def _read_ascii(path, data: bytes, body: int, nlines: int, elements, vi: int, co
 
 
 # ---------------------------------------------------------------- binary
+def _face_check(path, name: str, least: int) -> None:
+    """A face of fewer than 3 vertices is what a shifted body (a vertex count off by one) reads as."""
+    if name == "face" and least < 3:
+        _fail(path, f"PLY element 'face' holds a face of {least} vertices (is the vertex count right?)")
+
+
 def _list_element(path, data: bytes, offset: int, count: int, props, order: str, name: str) -> int:
     """Walk ``count`` entries of an element with list properties; returns the offset after them."""
     fixed = [(struct.Struct(order + np.dtype(t).char), None) if not isinstance(t, tuple) else
@@ -149,6 +155,7 @@ def _list_element(path, data: bytes, offset: int, count: int, props, order: str,
             n = s.unpack_from(data, offset)[0]
             if n < 0:
                 _fail(path, f"PLY element '{name}': negative list length {n}")
+            _face_check(path, name, n)
             offset += s.size + n * item
     if offset > len(data):
         _fail(path, f"truncated PLY element '{name}'")
@@ -184,11 +191,22 @@ def _uniform_lists(data: bytes, offset: int, count: int, props, order: str):
     return offset + count * dt.itemsize
 
 
+def _first_list_length(data: bytes, offset: int, props, order: str) -> int:
+    """The length of the first list of the entry at ``offset`` (its fixed properties skipped)."""
+    for _, t in props:
+        if isinstance(t, tuple):
+            return int(np.frombuffer(data, np.dtype(order + t[0]), 1, offset)[0])
+        offset += np.dtype(t).itemsize
+    return 3
+
+
 def _read_binary(path, data: bytes, body: int, elements, vi: int, cols, order: str) -> np.ndarray:
     offset, out = body, None
     for i, (name, count, props) in enumerate(elements):
         if any(isinstance(t, tuple) for _, t in props):
             end = _uniform_lists(data, offset, count, props, order)
+            if end is not None and count:
+                _face_check(path, name, _first_list_length(data, offset, props, order))
             offset = end if end is not None else _list_element(path, data, offset, count, props, order, name)
             continue
         dt = np.dtype([(f"p{k}", order + t) for k, (_, t) in enumerate(props)])

@@ -17,6 +17,7 @@ from .errors import PointCloudIOError
 __all__ = ["read_text", "split_lines", "number_rows", "read_table", "is_number"]
 
 _NUMBER = re.compile(r"[+-]?(?:(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?|nan|inf|infinity)", re.IGNORECASE)
+_NUMERIC_CHARS = re.compile(r"[0-9_.+\-eE]+")
 _LINE_BREAK = re.compile(rb"\r\n|\r|\n")
 
 
@@ -91,8 +92,8 @@ def read_table(path, allow_count_line: bool = False) -> np.ndarray:
     if numbered and allow_count_line and len(numbered[0][1]) == 1 and numbered[0][1][0].isdigit() \
             and numbered[0][1][0].isascii():
         numbered = numbered[1:]  # .pts point count
-    if numbered and not all(is_number(v) for v in numbered[0][1]):
-        numbered = numbered[1:]  # header row such as 'x,y,z'
+    if numbered and not any(_NUMERIC_CHARS.fullmatch(v) for v in numbered[0][1]):
+        numbered = numbered[1:]  # header row such as 'x,y,z' (not a row holding '1_0')
     if not numbered:
         return np.empty((0, 0))
     check_points(path, len(numbered), "rows")
