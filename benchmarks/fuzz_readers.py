@@ -133,8 +133,7 @@ def case(k: int):
         data = data[:len(data) - int(rng.integers(1, 9))]
     if kind == "append":
         data = data + bytes(rng.integers(0, 256, int(rng.integers(3, 20)), dtype=np.uint8))
-    ext = {"ply": ".ply", "pcd": ".pcd", "npy": ".npy", "npz": ".npz", "bin": ".bin", "pth": ".pth"}[fmt[:3]
-                                                                                                       if fmt[:3] != "pth" else "pth"]
+    ext = "." + fmt[:3]
     return fmt, kind, ext, data, pts
 
 

@@ -76,7 +76,8 @@ def test_real_signal_then_resume_equals_an_uninterrupted_run(tmp_path, reference
 
 
 @pytest.mark.parametrize("content, why", [
-    ("", "unreadable"), ("{}", "lacks"), ("[]", "holds a JSON list"), ("null", "holds a JSON NoneType"), ("{\"pair\": ", "unreadable"),
+    ("", "unreadable"), ("{}", "lacks"), ("[]", "holds a JSON list"), ("null", "holds a JSON NoneType"),
+    ("{\"pair\": ", "unreadable"),
 ])
 def test_a_corrupt_record_is_named_and_rerun(tmp_path, reference, capsys, content, why):
     out = tmp_path / "out"

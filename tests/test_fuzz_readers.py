@@ -321,7 +321,8 @@ def test_npy_header_declaring_a_huge_shape(tmp_path):
     f.write_bytes(_npy_bytes("<f8", False, (10 ** 11, 3), b"\x00" * 96))
     tracemalloc.start()
     try:
-        _err(read_points, f, r"\.npy shape \(100000000000, 3\) of float64 needs 2400000000000 data bytes, the file holds 96 \(truncated\)")
+        _err(read_points, f, r"\.npy shape \(100000000000, 3\) of float64 needs 2400000000000 data bytes, "
+                             r"the file holds 96 \(truncated\)")
     finally:
         peak = tracemalloc.get_traced_memory()[1]
         tracemalloc.stop()
