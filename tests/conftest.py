@@ -14,7 +14,16 @@ def shared_data():
     return DATA
 
 
+# Tests of the lab and of the applications above the library (bench, training, reports, metrics, datasets, the
+# CLI and the viewer): `python -m pytest -m "not lab"` runs the library's own tests alone.
+LAB_FILES = {"test_bench.py", "test_executors.py", "test_report.py", "test_metrics.py", "test_geotransformer.py",
+             "test_trust.py", "test_cli.py", "test_cli_edges.py", "test_viewer.py", "test_learned.py",
+             "test_loaders.py", "test_real_and_synthetic_pairs.py"}
+
+
 def pytest_collection_modifyitems(items):
     for item in items:
         if "shared_data" in getattr(item, "fixturenames", ()):
             item.add_marker(pytest.mark.real_data)
+        if item.path.name in LAB_FILES:
+            item.add_marker(pytest.mark.lab)

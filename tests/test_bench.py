@@ -96,7 +96,7 @@ def test_method_specs_are_parsed_by_the_options_types():
     for bad, words in [("qreg:nope=1", "has no option 'nope'"), ("ransac:iterations=1.5", "expected an integer"),
                        ("ransac:iterations", "expected key=value"), ("ransac:use_scores=maybe", "true or false"),
                        ("ransac:iterations=1,iterations=2", "given twice"), ("nope", "unknown method"),
-                       ("lgr:groups=3", "computed by the harness")]:
+                       ("lgr:groups=3", "given by the harness per pair")]:
         with pytest.raises(ValueError, match=words):
             parse_method_spec(bad)
 

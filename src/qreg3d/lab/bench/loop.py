@@ -9,9 +9,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .. import metrics
+from .. import records as rec_io
 from .config import BenchConfig, DEFAULT_PROTOCOL, OUTPUTS, check_config, check_resume, result_config, run_config
 from .outputs import write_plots, write_stage_table, write_tables
-from .pairs import _loader, _record_path, feature_voxel, inlier_threshold, make_correspondences, register_matches, register_raw_pair, run_pair
+from .pairs import _loader, _saved_record, feature_voxel, inlier_threshold, make_correspondences, register_matches, register_raw_pair, run_pair
 from .specs import parse_method_spec
 
 __all__ = ["BenchResult", "benchmark", "map_pairs", "pending_methods", "run", "view_pair"]
@@ -48,7 +49,7 @@ def map_pairs(cfg: BenchConfig, protocol: str, pairs):
 
 def pending_methods(cfg: BenchConfig, pair) -> list[str]:
     """The method specs of ``cfg.methods`` with no record for ``pair`` yet (the resume unit)."""
-    return [m for m in cfg.methods if not _record_path(cfg, parse_method_spec(m).label, pair).exists()]
+    return [m for m in cfg.methods if _saved_record(cfg, parse_method_spec(m).label, pair, warn=False) is None]
 
 
 def run(cfg: BenchConfig) -> dict:
@@ -82,23 +83,33 @@ def benchmark(cfg: BenchConfig, echo: bool = True) -> BenchResult:
                 path.unlink(missing_ok=True)
     out.mkdir(parents=True, exist_ok=True)
     if not (out / "config.json").exists():
-        (out / "config.json").write_text(json.dumps(settings, indent=1, sort_keys=True) + "\n")
-    (out / "run.json").write_text(json.dumps(run_config(cfg, protocol), indent=1) + "\n")
+        rec_io.atomic_write(out / "config.json", json.dumps(settings, indent=1, sort_keys=True) + "\n")
+    rec_io.atomic_write(out / "run.json", json.dumps(run_config(cfg, protocol), indent=1) + "\n")
     labels = [parse_method_spec(m).label for m in cfg.methods]
-    records = {m: [] for m in labels}
+    with rec_io.StopAtBoundary() as stop:  # Ctrl-C: finish the pair in progress, write the tables, then stop
+        return _run_and_write(cfg, protocol, pairs, labels, stop, echo)
+
+
+def _run_and_write(cfg, protocol, pairs, labels, stop, echo) -> BenchResult:
+    """The loop over the pairs (stopping at a pair boundary when ``stop.requested``) and the outputs."""
+    recs_by = {m: [] for m in labels}
     start, done, interrupted = time.perf_counter(), 0, False
     try:
         for pr, recs in map_pairs(cfg, protocol, pairs):
             for m, rec in recs.items():
-                records[m].append(rec)
+                recs_by[m].append(rec)
             done += 1
-            _progress(done, len(pairs), pr.name, records, labels, start)
-    except KeyboardInterrupt:  # keep what is done: the per-pair JSON files are already on disk
+            _progress(done, len(pairs), pr.name, recs_by, labels, start)
+            if stop.requested:
+                break
+    except KeyboardInterrupt:  # a second Ctrl-C (or one outside the main thread): the records are on disk
         interrupted = True
+    interrupted = interrupted or (stop.requested and done < len(pairs))
+    if interrupted:
         sys.stderr.write("\ninterrupted: writing tables for the pairs done so far; rerun to resume\n")
     sys.stderr.write("\n")
     order = {p.name: k for k, p in enumerate(pairs)}  # pairs finish in any order: back to pair order
-    records = {m: sorted(recs, key=lambda r: order[r["pair"]]) for m, recs in records.items()}
+    records = {m: sorted(recs, key=lambda r: order[r["pair"]]) for m, recs in recs_by.items()}
     summaries = {m: metrics.summarize(records[m], protocol) for m in labels if records[m]}
     write_tables(cfg, protocol, summaries, echo)
     write_stage_table(cfg, records, echo)

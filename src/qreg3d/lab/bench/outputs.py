@@ -2,11 +2,13 @@
 from __future__ import annotations
 
 import csv
+import io
 import sys
 from pathlib import Path
 
 import numpy as np
 
+from .. import records as rec_io
 from .pairs import _safe
 
 __all__ = ["COLUMNS", "markdown_table", "stage_times", "write_plots", "write_stage_table", "write_tables"]
@@ -38,9 +40,10 @@ def write_tables(cfg, protocol, summaries, echo=True):
     stat = next(iter(summaries.values())).get("rre_stat", "") if summaries else ""
     md = f"{cfg.dataset}, correspondences: {cfg.correspondences}, protocol: {protocol} (RRE/RTE: {stat})\n\n" \
          + markdown_table(header, rows)
-    (out / "table.md").write_text(md + "\n")
-    with open(out / "table.csv", "w", newline="") as f:
-        csv.writer(f).writerows([header] + rows)
+    rec_io.atomic_write(out / "table.md", md + "\n")
+    text = io.StringIO(newline="")
+    csv.writer(text).writerows([header] + rows)
+    rec_io.atomic_write(out / "table.csv", text.getvalue())
     if echo:
         print(md)
 
@@ -62,7 +65,7 @@ def write_stage_table(cfg, records, echo=True):
     """stages.md: median ms per estimator stage and method (from each result's ``timings``)."""
     rows = [[m, s, f"{1000 * v:.1f}"] for m, st in stage_times(records).items() for s, v in st.items()]
     md = "median time per estimator stage (ms, over pairs)\n\n" + markdown_table(["method", "stage", "median ms"], rows)
-    (Path(cfg.out) / "stages.md").write_text(md + "\n")
+    rec_io.atomic_write(Path(cfg.out) / "stages.md", md + "\n")
     if echo:
         print("\n" + md)
 

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -9,6 +10,7 @@ import numpy as np
 
 from ... import api
 from .. import metrics
+from .. import records as rec_io
 from ...estimators import get_estimator, required_options
 from .config import BenchConfig, DEFAULT_MATCH_RADIUS, DEFAULT_THRESHOLD, FEATURE_VOXEL
 from .specs import MethodSpec, _field_types, parse_method_spec
@@ -130,10 +132,11 @@ def run_pair(cfg: BenchConfig, protocol: str, pair, index: int) -> dict:
     instead of recomputed where they exist)."""
     out = {}
     specs = [parse_method_spec(m) for m in cfg.methods]
-    todo = [s for s in specs if not _record_path(cfg, s.label, pair).exists()]
-    for s in specs:
-        if s not in todo:
-            out[s.label] = json.loads(_record_path(cfg, s.label, pair).read_text())
+    for s in specs:  # a record on disk is checked and rescored from its pose; a bad one is named and re-run
+        rec = _saved_record(cfg, s.label, pair)
+        if rec is not None:
+            out[s.label] = rec_io.rescore(rec, metrics.PROTOCOLS[protocol], pair)
+    todo = [s for s in specs if s.label not in out]
     if not todo:
         return out
     threshold = inlier_threshold(cfg)
@@ -168,7 +171,18 @@ def _write_record(cfg, protocol, pair, spec, T, error, seconds, extra) -> dict:
                 for k, v in metrics.PROTOCOLS[protocol](T, pair).items()})
     path = _record_path(cfg, spec.label, pair)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(rec, indent=1, default=float))
+    rec_io.atomic_write(path, json.dumps(rec, indent=1, default=float))
+    return rec
+
+
+def _saved_record(cfg, label, pair, warn: bool = True) -> dict | None:
+    """The valid record of ``label`` on ``pair`` under ``cfg.out``, or None (absent, or bad: named on stderr)."""
+    path = _record_path(cfg, label, pair)
+    if not path.exists():
+        return None
+    rec, why = rec_io.check_record(path, pair.name, label)
+    if why is not None and warn:
+        sys.stderr.write(f"\n{path}: {why}; re-running it\n")
     return rec
 
 
