@@ -128,7 +128,9 @@ def register(source, target, correspondences, *, method: str = "qreg", scores=No
         reasons.append(_low_confidence_message(trust))
     message = "; ".join(reasons)
     # 6. Build the result.
-    timings = dict(est.timings, trust=time.perf_counter() - t_trust, total=time.perf_counter() - start)
+    # "warmup" (numba's import and JIT compile / cache load, once per process) is reported apart, not in "total"
+    timings = dict(est.timings, trust=time.perf_counter() - t_trust,
+                   total=time.perf_counter() - start - est.timings.get("warmup", 0.0))
     return RegistrationResult(
         transformation=T, inliers=inliers, num_inliers=len(inliers), fitness=len(inliers) / len(p),
         inlier_rmse=float(np.sqrt(r2[inliers].mean())) if len(inliers) else 0.0,
@@ -208,5 +210,5 @@ def register_clouds(source, target, *, voxel_size: float, method: str = "qreg", 
     res = register(m.dense_source, m.dense_target, (m.p, m.q), method=method,
                    scores=kwargs.pop("scores", default_scores), **kwargs)
     return dataclasses.replace(res, timings={"features": t_features, **res.timings,
-                                             "total": time.perf_counter() - start},
+                                             "total": time.perf_counter() - start - res.timings.get("warmup", 0.0)},
                                diagnostics=dict(res.diagnostics, num_matches=len(m)))

@@ -32,7 +32,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
-from scipy.stats import binom
 
 from ..geometry import rotate_translate
 from .scoring import squared_residuals
@@ -152,6 +151,7 @@ def log10_nfa(num_spread: int, K: int, p0: float, num_tests: int) -> float:
     if num_spread <= 0:
         return float(np.log10(max(num_tests, 1)))
     p0 = min(max(p0, 1e-12), 1.0)
+    from scipy.stats import binom  # here, not at the top: scipy.stats takes ~1 s to import (issue 21, start-up)
     tail = binom.logsf(num_spread - 1, K, p0) / np.log(10)
     return float(np.clip(np.log10(max(num_tests, 1)) + tail, -LOG10_NFA_CLIP, LOG10_NFA_CLIP))
 

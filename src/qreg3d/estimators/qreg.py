@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ..core import kernels
 from ..core.confidence import support_and_runner_up
 from ..core.hypotheses import (PAIR_SIGNS, PROPER_SIGNS, consistent_spectra, distinct_spectrum, hypotheses_from_frames,
                           hypotheses_from_oriented_pairs, oriented_pair_consistency)
@@ -98,7 +99,12 @@ def correspondence_frames(problem: Problem, signs: str = "enumerate", kind: str 
 
     def side_frames(side):
         first, inverse = problem.unique(side)
-        every, centres = problem.patches(side), (problem.p if side == "source" else problem.q)[first]
+        centres = (problem.p if side == "source" else problem.q)[first]
+        if kind == "quadric" and signs == "enumerate":  # the compiled fused fit (core/kernels, tested to the reference)
+            fr = kernels.quadric_frames(problem.source if side == "source" else problem.target,
+                                        problem.neighbours(side, unique=True), centres)
+            return [a[inverse] for a in (fr.axes, fr.eigenvalues, fr.gap, fr.normals)]
+        every = problem.patches(side)
         parts = []
         for s in range(0, len(every), FIT_CHUNK):
             patches, c = every[s:s + FIT_CHUNK], centres[s:s + FIT_CHUNK]
@@ -139,6 +145,9 @@ class QReg:
         if isinstance(below, bool) or not isinstance(below, (int, float, np.number)) or not below >= 0:
             raise ValueError(f"two_point_below must be a number >= 0 (inf: always), got {below!r}")
         timings = {}
+        warmup = kernels.warmup()  # the first call in a process: numba's import and compile / cache load
+        if warmup:
+            timings["warmup"] = warmup
         with timed(timings, "surfaces"):  # section 3.1: a local frame at both ends of every match
             fr = correspondence_frames(problem, options.signs, self.frames)
 

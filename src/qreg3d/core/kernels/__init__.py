@@ -1,0 +1,111 @@
+"""Compiled (numba) inference kernels of the core, each held to its array-API reference by tests/test_kernels.py.
+
+Nothing is imported or compiled at ``import qreg3d``: :func:`warmup` (called by the estimators before their first
+stage, and timed apart as ``timings["warmup"]``) imports numba, points its on-disk cache somewhere writable and
+compiles (or loads from that cache) every kernel on a tiny input.  Kernels are ``cache=True``; numba keeps the
+cache beside the package, or where that is not writable in ``$NUMBA_CACHE_DIR`` if set, else in a user cache dir
+(:func:`cache_dir`).  Parallel over independent items only, so results do not depend on ``NUMBA_NUM_THREADS``.
+
+Example::
+
+    >>> import numpy as np
+    >>> from qreg3d.core import kernels
+    >>> seconds = kernels.warmup()                          # first call in a process: import + compile / load
+    >>> rng = np.random.default_rng(0)
+    >>> cloud = rng.normal(size=(200, 3))
+    >>> idx = np.argsort(((cloud[:10, None] - cloud[None]) ** 2).sum(-1), axis=1)[:, :20]
+    >>> fr = kernels.quadric_frames(cloud, idx, cloud[:10])
+    >>> fr.axes.shape, fr.eigenvalues.shape               # (U, 3, 3) proper frames, (U, 3) ascending spectra
+    ((10, 3, 3), (10, 3))
+"""
+from __future__ import annotations
+
+import os
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+_STATE = {"warm": False}
+
+
+def cache_dir() -> str | None:
+    """Where numba's cache goes: None (numba's default, beside the package) when the package folder is writable
+    or ``NUMBA_CACHE_DIR`` is set, else ``$XDG_CACHE_HOME/qreg3d/numba`` (``~/.cache``), else the temp dir."""
+    if os.environ.get("NUMBA_CACHE_DIR") or os.access(os.path.dirname(__file__), os.W_OK):
+        return None
+    for base in (os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), tempfile.gettempdir()):
+        path = os.path.join(base, "qreg3d", "numba")
+        try:
+            os.makedirs(path, exist_ok=True)
+        except OSError:
+            continue
+        if os.access(path, os.W_OK):
+            return path
+    return None
+
+
+def _modules():
+    if "numba" not in sys.modules or not _STATE.get("configured"):
+        path = cache_dir()
+        if path is not None:
+            os.environ["NUMBA_CACHE_DIR"] = path  # read when numba is first imported ...
+            if "numba" in sys.modules:  # ... or, if the caller imported it already, from its live config
+                sys.modules["numba"].config.CACHE_DIR = path
+        _STATE["configured"] = True
+    from . import _surface
+    return _surface
+
+
+def warmup() -> float:
+    """Import numba and compile (or load from the cache) every kernel; seconds spent, 0.0 once warm."""
+    if _STATE["warm"]:
+        return 0.0
+    t0 = time.perf_counter()
+    _modules()
+    cloud = np.random.default_rng(0).normal(size=(8, 3))
+    quadric_frames(cloud, np.tile(np.arange(8, dtype=np.int64), (2, 1)), cloud[:2].copy())
+    _STATE["warm"] = True
+    return time.perf_counter() - t0
+
+
+@dataclass
+class KernelFrames:
+    """The fused fit's outputs for U points (float64): P (U, 3, 3), g (U, 3), residual (U,) as
+    :class:`~qreg3d.core.surface.Quadrics`; eigenvalues (U, 3), axes (U, 3, 3), normals (U, 3), gap (U,) as
+    :class:`~qreg3d.core.surface.Frames` (axes proper, column signs the kernel's own convention)."""
+
+    P: np.ndarray
+    g: np.ndarray
+    residual: np.ndarray
+    eigenvalues: np.ndarray
+    axes: np.ndarray
+    normals: np.ndarray
+    gap: np.ndarray
+
+
+def quadric_frames(cloud: np.ndarray, idx: np.ndarray, centres: np.ndarray, ridge: float = 1e-14) -> KernelFrames:
+    """``local_frames(fit_local_quadrics(cloud[idx], centres, ridge))`` in one compiled pass per point.
+
+    Args:
+        cloud: (N, 3) float64 points.
+        idx: (U, k) int64 neighbour rows of ``cloud`` (e.g. :func:`~qreg3d.core.surface.neighbourhoods`).
+        centres: (U, 3) float64 points the quadrics pass through.
+        ridge: Tikhonov weight of the fit (the reference's default).
+    Returns:
+        KernelFrames (cloud frame).
+    """
+    cloud = np.ascontiguousarray(cloud, dtype=np.float64)
+    idx = np.ascontiguousarray(idx, dtype=np.int64)
+    centres = np.ascontiguousarray(centres, dtype=np.float64)
+    n = len(idx)
+    out = KernelFrames(np.empty((n, 3, 3)), np.empty((n, 3)), np.empty(n), np.empty((n, 3)), np.empty((n, 3, 3)),
+                       np.empty((n, 3)), np.empty(n))
+    _modules().quadric_frames(cloud, idx, centres, float(ridge), out.P, out.g, out.residual, out.eigenvalues,
+                              out.axes, out.normals, out.gap)
+    return out
+
+
+__all__ = ["KernelFrames", "cache_dir", "quadric_frames", "warmup"]

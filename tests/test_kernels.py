@@ -1,0 +1,149 @@
+"""The numba kernels against their array-API references (core/kernels; issue 21): <= 1e-9 relative in float64 on
+random and real inputs, bit-identical across thread counts, and a JIT cache where the package is read-only."""
+import hashlib
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from helpers import DATA
+
+from qreg3d.core import kernels
+from qreg3d.core.surface import fit_local_quadrics, local_frames, neighbourhoods
+
+SRC = str(Path(kernels.__file__).resolve().parents[3])
+RTOL = 1e-9
+
+
+def close(a, b, what):
+    scale = max(float(np.max(np.abs(b))), 1e-300)
+    err = float(np.max(np.abs(a - b))) / scale
+    assert err <= RTOL, f"{what}: relative error {err:.3g}"
+
+
+def check_against_reference(cloud, centres, k=50):
+    idx, _ = neighbourhoods(cloud, centres, k)
+    fr = kernels.quadric_frames(cloud, idx, centres)
+    q = fit_local_quadrics(cloud[idx], centres)
+    ref = local_frames(q)
+    for name, a, b in (("P", fr.P, q.P), ("g", fr.g, q.g), ("residual", fr.residual, q.residual),
+                       ("eigenvalues", fr.eigenvalues, ref.eigenvalues), ("gap", fr.gap, ref.gap),
+                       ("normals", fr.normals, ref.normals)):
+        close(a, b, name)
+    np.testing.assert_allclose(np.linalg.det(fr.axes), 1.0, atol=1e-12)
+    # Axes: the same up to each column's sign (signs are conventions: LAPACK's are arbitrary, the kernel's its own)
+    # where the spectrum is distinct (an eigenvector moves by ~eps / gap); those rows are what section 3.2 uses.
+    ok = ref.gap > 1e-5
+    dots = np.einsum("kij,kij->kj", fr.axes[ok], ref.axes[ok])
+    assert np.max(np.abs(np.abs(dots) - 1)) <= RTOL
+    aligned = fr.axes[ok] * np.sign(dots)[:, None, :]
+    close(aligned, ref.axes[ok], "axes")
+    return fr
+
+
+def random_surface(rng, n, kind):
+    xy = rng.uniform(-1, 1, (n, 2))
+    if kind == "quadric":
+        z = 0.4 * xy[:, 0] ** 2 - 0.3 * xy[:, 1] ** 2 + 0.2 * xy[:, 0] * xy[:, 1] + 1e-3 * rng.normal(size=n)
+    elif kind == "plane":  # exactly planar: the ridge keeps the fit solvable
+        z = 0.3 * xy[:, 0] - 0.1 * xy[:, 1]
+    else:  # a blob: no surface at all
+        return rng.normal(size=(n, 3)) * [1.0, 2.0, 0.5]
+    return np.c_[xy, z]
+
+
+@pytest.mark.parametrize("kind", ["quadric", "blob"])
+def test_quadric_frames_match_the_reference_on_random_clouds(kind):
+    rng = np.random.default_rng(3)
+    cloud = random_surface(rng, 6000, kind)
+    # moved far away and rotated: the kernel works in the patch basis as the reference does
+    R, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    cloud = cloud @ R.T + [1000.0, -50.0, 3.0]
+    check_against_reference(cloud, cloud[rng.choice(len(cloud), 700, replace=False)])
+
+
+def test_quadric_frames_on_exact_planes_agree_where_the_fit_is_defined():
+    # On an exactly planar patch only the normal (g's direction) is determined: P and |g| are set by the rounding
+    # of a singular system (the reference's own P moves by ~6000x its size when the cloud is rotated), so they
+    # are held to the reference's own sensitivity to that rotation instead of 1e-9.
+    rng = np.random.default_rng(3)
+    plane = random_surface(rng, 6000, "plane")
+    R, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    cloud = plane @ R.T + [1000.0, -50.0, 3.0]
+    idx, _ = neighbourhoods(cloud, cloud[:300], 50)
+    fr, ref = kernels.quadric_frames(cloud, idx, cloud[:300]), fit_local_quadrics(cloud[idx], cloud[:300])
+    normal = R @ np.array([-0.3, 0.1, 1.0]) / np.linalg.norm([-0.3, 0.1, 1.0])
+    assert np.max(np.abs(np.abs(fr.normals @ normal) - 1)) <= RTOL
+    close(fr.normals, local_frames(ref).normals, "normals")
+    assert np.max(fr.residual) < 1e-6
+    unrotated = fit_local_quadrics(plane[idx], plane[:300])
+    own = np.abs(R @ unrotated.P @ R.T - ref.P).max()
+    assert np.abs(fr.P - ref.P).max() <= 10 * own
+
+
+def test_quadric_frames_match_the_reference_on_a_real_fragment(shared_data):
+    from qreg3d.data.threedmatch import load_fragment_pairs
+    pr = load_fragment_pairs(shared_data / "3dmatch", voxel_size=0.025)[0]
+    rng = np.random.default_rng(0)
+    check_against_reference(pr.source, pr.source[rng.choice(len(pr.source), 2000, replace=False)])
+
+
+def test_quadric_frames_is_blocked_consistently():
+    # every point depends on its own patch only, so a subset gives the same bits as the full batch
+    rng = np.random.default_rng(1)
+    cloud = random_surface(rng, 3000, "quadric")
+    idx, _ = neighbourhoods(cloud, cloud[:200], 30)
+    full, part = kernels.quadric_frames(cloud, idx, cloud[:200]), kernels.quadric_frames(cloud, idx[37:91], cloud[37:91])
+    assert np.array_equal(full.axes[37:91], part.axes) and np.array_equal(full.eigenvalues[37:91], part.eigenvalues)
+
+
+_DIGEST = """
+import hashlib, numpy as np
+from qreg3d.core import kernels
+from qreg3d.core.surface import neighbourhoods
+rng = np.random.default_rng(5)
+cloud = rng.normal(size=(5000, 3)); cloud[:, 2] = 0.3 * cloud[:, 0] ** 2 + 0.01 * cloud[:, 2]
+idx, _ = neighbourhoods(cloud, cloud[:2000], 50)
+fr = kernels.quadric_frames(cloud, idx, cloud[:2000])
+print(hashlib.sha256(b"".join(np.ascontiguousarray(a).tobytes() for a in vars(fr).values())).hexdigest())
+"""
+
+
+def run_python(code, **env):
+    full = dict(os.environ, PYTHONPATH=SRC + os.pathsep + os.environ.get("PYTHONPATH", ""), **env)
+    out = subprocess.run([sys.executable, "-c", code], env=full, capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    return out.stdout.strip()
+
+
+def test_kernel_bits_do_not_depend_on_the_thread_count():
+    digests = {n: run_python(_DIGEST, NUMBA_NUM_THREADS=str(n), OMP_NUM_THREADS=str(n)) for n in (1, 2)}
+    assert digests[1] == digests[2]
+
+
+def test_cache_falls_back_to_a_user_dir_when_the_package_is_read_only(tmp_path):
+    # root can write anywhere, so the read-only package folder is simulated: os.access says no for it
+    code = f"""
+import os
+from qreg3d.core import kernels
+pkg = os.path.dirname(kernels.__file__)
+real = os.access
+os.access = lambda p, m: False if os.path.abspath(p).startswith(pkg) else real(p, m)
+print(kernels.cache_dir())
+assert kernels.warmup() > 0
+"""
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    env.update(XDG_CACHE_HOME=str(tmp_path), PYTHONPATH=SRC)
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    where = tmp_path / "qreg3d" / "numba"
+    assert out.stdout.strip() == str(where)
+    assert any(p.suffix == ".nbi" for p in where.rglob("*")), "numba wrote no cache index there"
+
+
+def test_import_compiles_nothing():
+    out = run_python("import sys, qreg3d; print(sorted(m for m in ('numba', 'scipy.stats', 'open3d', 'torch') "
+                     "if m in sys.modules))")
+    assert out == "[]"
