@@ -93,3 +93,6 @@ def cholesky_solve(M, b):
         for t in range(i + 1, n):
             acc -= M[t, i] * b[t]
         b[i] = acc / M[i, i]
+
+
+__all__ = ["cholesky_solve", "eigh3"]

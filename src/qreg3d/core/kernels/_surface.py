@@ -158,3 +158,6 @@ def quadric_frames(cloud, idx, centres, ridge, P, g, residual, eigenvalues, axes
             ss = _solve(gram, ridge, rg, normal, rhs, col, scaled, w)
             residual[u] = np.sqrt(ss / k)
             gap[u] = _frame(w, basis, scale, eigenvalues[u], axes[u], normals[u], P[u], g[u], s3, W, lam)
+
+
+__all__ = ["BLOCK", "quadric_frames"]
