@@ -10,7 +10,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .checks import as_points, check_scores, correspondence_points, integer, real_number
-from .core.confidence import RELIABLE_CONFIDENCE, assess_pose, match_normals
+from .core.verdict import judge
 from .estimators import Problem, get_estimator
 from .frontend.clouds import ORIENT_VOXELS, match_clouds
 from .preprocess import median_spacing
@@ -34,8 +34,15 @@ class RegistrationResult:
         confidence: calibrated probability in [0, 1] that the pose is right (:mod:`qreg3d.core.confidence`;
             calibration in docs/trust.md).  reliable: ``confidence >= RELIABLE_CONFIDENCE`` (0.9) and no
             concern raised by the estimator; when False, ``message`` says why.
-        diagnostics: estimator-specific counts (e.g. how many correspondences each filter dropped) and
-            ``"trust"``: the evidence behind ``confidence`` (:class:`qreg3d.core.confidence.Trust`).
+        diagnostics: estimator-specific counts (e.g. how many correspondences each filter dropped),
+            ``"trust"``: the evidence behind ``confidence`` (:mod:`qreg3d.core.verdict`) and ``"uncertainty"``:
+            the weakest translation direction and its std (units of the clouds), the weakest rotation axis and
+            its std (degrees), and how far the surfaces let the pose slide (:class:`~qreg3d.core.uncertainty.PoseUncertainty`).
+        information: (6, 6) point-to-plane information of the overlap at the pose, parameter order
+            (rx, ry, rz, tx, ty, tz) about the target origin, as Open3D's (:func:`qreg3d.core.uncertainty.pose_information`).
+        covariance: (6, 6) ``sigma^2 information^-1`` (sigma^2: the residual variance), same order.
+        tolerance: (degrees, translation) the question ``confidence`` answers: P(rotation error <= degrees and
+            translation error <= translation).
     """
 
     transformation: np.ndarray
@@ -51,6 +58,9 @@ class RegistrationResult:
     confidence: float = 1.0
     message: str = ""
     diagnostics: dict = field(default_factory=dict)
+    information: np.ndarray | None = None
+    covariance: np.ndarray | None = None
+    tolerance: tuple | None = None
 
     def __repr__(self) -> str:
         return (f"RegistrationResult(method={self.method!r}, fitness={self.fitness:.3f}, inliers={self.num_inliers}, "
@@ -70,12 +80,15 @@ class RegistrationResult:
                 "inliers": self.inliers.tolist(), "num_inliers": self.num_inliers, "fitness": self.fitness,
                 "inlier_rmse": self.inlier_rmse, "num_hypotheses": self.num_hypotheses,
                 "inlier_threshold": self.inlier_threshold, "reliable": self.reliable, "confidence": self.confidence,
-                "message": self.message,
+                "message": self.message, "tolerance": None if self.tolerance is None else list(self.tolerance),
+                "information": None if self.information is None else self.information.tolist(),
+                "covariance": None if self.covariance is None else self.covariance.tolist(),
                 "timings": self.timings, "diagnostics": self.diagnostics}
 
 
 def register(source, target, correspondences, *, method: str = "qreg", scores=None,
-             inlier_threshold: float | None = None, k: int = 50, seed: int = 0, **options) -> RegistrationResult:
+             inlier_threshold: float | None = None, k: int = 50, seed: int = 0, tolerance=None,
+             **options) -> RegistrationResult:
     """Rigid transform source -> target from putative correspondences.
 
     Args:
@@ -88,6 +101,8 @@ def register(source, target, correspondences, *, method: str = "qreg", scores=No
         inlier_threshold: inlier distance; default ``THRESHOLD_SPACINGS`` (5) x the larger median point
             spacing of the clouds.
         k: neighbours per local surface fit.  seed: seed of randomised steps (results are reproducible).
+        tolerance: (degrees, translation) within which a pose counts as right for ``confidence``; default
+            (5, 2 x the inlier threshold) (:func:`qreg3d.core.verdict.default_tolerance`, docs/trust.md).
         **options: estimator options (see ``qreg3d.estimators.ESTIMATORS[method].Options``).
     Returns:
         RegistrationResult.
@@ -116,25 +131,21 @@ def register(source, target, correspondences, *, method: str = "qreg", scores=No
     T[:3, :3], T[:3, 3] = est.R, est.t
     r2 = squared_residuals(est.R, est.t, p, q)
     inliers = np.flatnonzero(r2 < threshold**2).astype(np.int64)
-    # 5. Assess trust: a-contrario support test + margin over the best disagreeing hypothesis -> calibrated
-    #    confidence (docs/trust.md); an estimator's own concern (est.message) makes the pose unreliable.
+    # 5. Assess trust, the same way for every method: support test, surfaces' constraint, rival basin, mirror
+    #    -> calibrated confidence (docs/trust.md); an estimator's own concern (est.message) makes it unreliable.
     t_trust = time.perf_counter()
-    trust = assess_pose(est.R, est.t, p, q, threshold, num_tests=max(est.num_hypotheses, 1),
-                        normals_p=match_normals(problem, "source"), normals_q=match_normals(problem, "target"),
-                        support=est.support, runner_up=est.runner_up)
-    confidence = 0.0 if est.message else trust.confidence
-    reasons = [est.message] if est.message else []
-    if not est.message and confidence < RELIABLE_CONFIDENCE:
-        reasons.append(_low_confidence_message(trust))
-    message = "; ".join(reasons)
+    verdict = judge(problem, est, _tolerance(tolerance, threshold))
+    message = "; ".join(verdict.reasons)
     # 6. Build the result.
     timings = dict(est.timings, trust=time.perf_counter() - t_trust, total=time.perf_counter() - start)
+    unc = verdict.uncertainty
     return RegistrationResult(
         transformation=T, inliers=inliers, num_inliers=len(inliers), fitness=len(inliers) / len(p),
         inlier_rmse=float(np.sqrt(r2[inliers].mean())) if len(inliers) else 0.0,
         num_hypotheses=est.num_hypotheses, timings=timings, method=method, inlier_threshold=threshold,
-        reliable=not message, confidence=confidence, message=message,
-        diagnostics=dict(est.diagnostics, trust=trust.to_dict()))
+        reliable=verdict.reliable, confidence=verdict.confidence, message=message,
+        diagnostics=dict(est.diagnostics, trust=verdict.evidence, uncertainty=unc.to_dict()),
+        information=unc.information, covariance=unc.covariance, tolerance=verdict.evidence["tolerance"])
 
 
 def _options(estimator, method: str, options: dict):
@@ -170,12 +181,17 @@ def _inlier_threshold(inlier_threshold, source, target, trees) -> float:
     return float(inlier_threshold)
 
 
-def _low_confidence_message(trust) -> str:
-    why = (f"{trust.num_inliers} inlier(s), {trust.num_spread} of them spread out, against "
-           f"{trust.chance_inliers:.1f} expected by chance (log10 NFA {trust.log10_nfa:.1f})")
-    if trust.margin is not None:
-        why += f", {2 ** trust.margin:.2f}x the support of the best disagreeing pose"
-    return f"low confidence {trust.confidence:.2f}: {why}"
+def _tolerance(tolerance, threshold: float):
+    """None (the default rule) or a checked (degrees, translation) pair of positive finite numbers."""
+    if tolerance is None:
+        return None
+    try:
+        deg, trans = (float(real_number(v, "tolerance")) for v in tolerance)
+    except (TypeError, ValueError):
+        raise ValueError(f"tolerance must be (degrees, translation), two positive numbers, got {tolerance!r}") from None
+    if not (np.isfinite(deg) and np.isfinite(trans) and deg > 0 and trans > 0):
+        raise ValueError(f"tolerance must be two positive finite numbers (degrees, translation), got {tolerance!r}")
+    return deg, trans
 
 
 def register_clouds(source, target, *, voxel_size: float, method: str = "qreg", features: str = "fpfh",
