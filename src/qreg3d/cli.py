@@ -2,6 +2,8 @@
 
 Every numeric option is checked as it is parsed (:class:`qreg3d.checks.Bounds`) and output locations before
 any work: an impossible setting exits with status 2 and one line naming the option and what it allows.
+``qreg3d register --require-reliable`` exits with status ``NOT_RELIABLE_STATUS`` (3) when the pose is not reliable
+(the pose is still written), with one line saying why.
 """
 from __future__ import annotations
 
@@ -125,6 +127,18 @@ def _max_keypoints(text: str):
         raise argparse.ArgumentTypeError(f"must be 'auto', 'all' or {KEYPOINT_CAP.describe()}, got {text!r}") from None
 
 
+NOT_RELIABLE_STATUS = 3  # register --require-reliable: the pose was written, but it is not reliable
+
+
+def _reliability_status(args, res) -> int:
+    """0, or ``NOT_RELIABLE_STATUS`` with the reasons on stderr when ``--require-reliable`` and the pose is not."""
+    if not getattr(args, "require_reliable", False) or res.reliable:
+        return 0
+    print(f"qreg3d register: not reliable (confidence {res.confidence:.2f} of being within "
+          f"{res.tolerance[0]:g} deg / {res.tolerance[1]:.3g}): {res.message}", file=sys.stderr)
+    return NOT_RELIABLE_STATUS
+
+
 def _check_register(args) -> None:
     """Options that contradict each other or would be ignored: ValueError before anything is read."""
     from_clouds = [o for o, v in (("--voxel-size", args.voxel_size), ("--features", args.features),
@@ -149,7 +163,8 @@ def _register(args) -> int:
 
     _check_register(args)
     source, target = read_points(args.source), read_points(args.target)
-    common = dict(method=args.method, inlier_threshold=args.threshold, k=args.neighbours, seed=args.seed)
+    common = dict(method=args.method, inlier_threshold=args.threshold, k=args.neighbours, seed=args.seed,
+                  tolerance=args.tolerance)
     if args.correspondences is None:
         res = api.register_clouds(source, target, voxel_size=args.voxel_size, features=args.features or "fpfh",
                                   checkpoint=args.checkpoint, max_keypoints=args.max_keypoints, **common)
@@ -177,7 +192,7 @@ def _write_result(args, res, num_correspondences: int) -> int:
           f"(fitness {res.fitness:.3f}, rmse {res.inlier_rmse:.4g}, threshold {res.inlier_threshold:.4g}), "
           f"{1000 * res.timings['total']:.0f} ms" + ("" if res.reliable else f"; NOT RELIABLE: {res.message}"),
           file=sys.stderr)
-    return 0
+    return _reliability_status(args, res)
 
 
 def _bench(args) -> int:
@@ -413,6 +428,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--output", "-o", type=_output_file, help="write the 4x4 source->target matrix here "
                    "(default: stdout)")
     r.add_argument("--json", type=_output_file, help="write inliers, fitness and timings as JSON here")
+    r.add_argument("--tolerance", type=POSITIVE, nargs=2, metavar=("DEG", "DIST"), default=None,
+                   help="the pose counts as right within DEG degrees and DIST (cloud units) for the confidence "
+                   "(default: 5 deg, 2 x the inlier threshold)")
+    r.add_argument("--require-reliable", action="store_true", help=f"exit with status {NOT_RELIABLE_STATUS} "
+                   "(after writing the pose) when it is not reliable, saying why (docs/trust.md)")
     r.set_defaults(run=_register)
 
     b = command("bench", "benchmark estimators on a dataset: tables, per-stage times, per-pair JSON, CDF plots")
@@ -454,4 +474,4 @@ def main(argv=None) -> int:
 if __name__ == "__main__":
     sys.exit(main())
 
-__all__ = ["EXAMPLES", "add_config_options", "build_parser", "main", "version"]
+__all__ = ["EXAMPLES", "NOT_RELIABLE_STATUS", "add_config_options", "build_parser", "main", "version"]
