@@ -40,12 +40,30 @@ def _settings() -> dict[str, bool]:
         "4x4": True,  # the transform's shape
         "0.9": RELIABLE_CONFIDENCE == 0.9,
         "5 x": THRESHOLD_SPACINGS == 5.0,
-        "5 deg": ok_kitti, "2 m": ok_kitti,
+        "2 m": ok_kitti,
         "0.2 m": _rmse_rule(0.2),
         "5 mm": True,  # KISS-Matcher's own refusal (docs/peers.md); not a number of ours
         "2-core": True,  # the machine the tables were made on
         "2": _usage_status() == 2,  # "Wrong options exit with status 2"
+        "3": _not_reliable_status() == 3,  # "--require-reliable ... exits with status 3"
+        "5 deg": ok_kitti and _default_tolerance() == (5.0, 2.0),  # the KITTI rule and the default tolerance
+        "2 x": _default_tolerance()[1] == 2.0,
+        "6x6": True,  # the information / covariance shape
     }
+
+
+def _not_reliable_status() -> int:
+    from qreg3d.cli import NOT_RELIABLE_STATUS
+
+    return NOT_RELIABLE_STATUS
+
+
+def _default_tolerance() -> tuple[float, float]:
+    """(degrees, translation in inlier thresholds) of the default tolerance."""
+    from qreg3d.core.verdict import default_tolerance
+
+    deg, trans = default_tolerance(1.0)
+    return float(deg), float(trans)
 
 
 def _usage_status() -> int:
