@@ -1,14 +1,9 @@
-"""Deprecated alias of qreg3d.core.torch_solver (the differentiable solver), kept for one release: import from ``qreg3d.core.torch_solver``."""
-import importlib as _importlib
-import warnings as _warnings
+"""Deprecated alias of ``qreg3d.core.torch_solver`` (the differentiable solver), kept for one release."""
+from ._moved import alias
 
-from .core.torch_solver import *  # noqa: F401,F403
-
-_new = _importlib.import_module("qreg3d.core.torch_solver")
+_new = alias(__name__, "qreg3d.core.torch_solver", globals())
 __all__ = list(_new.__all__)
-_warnings.warn("qreg3d.torch_solver moved to qreg3d.core.torch_solver; the old name goes in the next release", DeprecationWarning,
-               stacklevel=2)
 
 
-def __getattr__(name):  # private names too, for scripts that reached into the module
+def __getattr__(name):  # private names too, for scripts that reached into the old module
     return getattr(_new, name)
