@@ -44,22 +44,31 @@ def host_name(text: str) -> str:
     return text.strip("[]")
 
 
-def _resolve(host: str, port: int, timeout: float = 3.0) -> list:
-    """getaddrinfo in a thread, so that a slow resolver cannot hang the command; ValueError naming the host."""
+def _within(timeout: float, work, errors=(Exception,)):
+    """(``work()``, None) run in a daemon thread, or (None, why) when it raised one of ``errors`` or did not
+    return within ``timeout`` s: a resolver or server thread that hangs cannot hang the command."""
     out = {}
 
-    def work():
+    def run():
         try:
-            out["ok"] = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
-        except (OSError, UnicodeError, OverflowError) as e:
+            out["ok"] = work()
+        except errors as e:  # reported by the caller in one line
             out["err"] = e
-    t = threading.Thread(target=work, daemon=True)
-    t.start()
-    t.join(timeout)
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    thread.join(timeout)
     if "ok" in out:
-        return out["ok"]
-    why = out["err"] if "err" in out else f"no answer within {timeout:g} s"
-    raise ValueError(f"--host {host}: cannot resolve it ({why})")
+        return out["ok"], None
+    return None, out.get("err", f"no answer within {timeout:g} s")
+
+
+def _resolve(host: str, port: int, timeout: float = 3.0) -> list:
+    """getaddrinfo, at most ``timeout`` s; ValueError naming the host."""
+    addrs, why = _within(timeout, lambda: socket.getaddrinfo(host, port, type=socket.SOCK_STREAM),
+                         (OSError, UnicodeError, OverflowError))
+    if why is not None:
+        raise ValueError(f"--host {host}: cannot resolve it ({why})")
+    return addrs
 
 
 def check_address(host: str, port: int, allow_remote: bool = False) -> None:
@@ -90,22 +99,13 @@ def check_address(host: str, port: int, allow_remote: bool = False) -> None:
 
 
 def _start(viser, host: str, port: int, verbose: bool):
-    """``viser.ViserServer`` started in a thread and waited for at most START_TIMEOUT s: when its server thread
-    dies (a port it cannot bind) the constructor never returns."""
-    out = {}
-
-    def work():
-        try:
-            out["server"] = viser.ViserServer(host=host, port=port, label="qreg3d view", verbose=verbose)
-        except Exception as e:  # noqa: BLE001 - reported in one line below
-            out["err"] = e
-    t = threading.Thread(target=work, daemon=True)
-    t.start()
-    t.join(START_TIMEOUT)
-    if "server" in out:
-        return out["server"]
-    why = out.get("err", f"no answer within {START_TIMEOUT:g} s")
-    raise ValueError(f"--host {host} --port {port}: the viewer's server did not start ({why})")
+    """``viser.ViserServer``, waited for at most START_TIMEOUT s: when its server thread dies (a port it cannot
+    bind) the constructor never returns."""
+    server, why = _within(START_TIMEOUT, lambda: viser.ViserServer(host=host, port=port, label="qreg3d view",
+                                                                   verbose=verbose))
+    if why is not None:
+        raise ValueError(f"--host {host} --port {port}: the viewer's server did not start ({why})")
+    return server
 
 
 def _viser():
