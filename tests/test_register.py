@@ -189,3 +189,16 @@ def test_every_registered_estimator_conforms():
         else:  # our own estimators are bit-for-bit reproducible
             np.testing.assert_array_equal(res.transformation, again.transformation, err_msg=name)
         assert est.min_correspondences >= 1 and dataclasses.is_dataclass(est.Options)
+
+
+def test_the_result_keeps_the_matches_it_was_fitted_on():
+    """``res.correspondences`` are the (p, q) coordinates ``res.inliers`` indexes (the viewer draws them)."""
+    rng = np.random.default_rng(3)
+    src = rng.uniform(-1, 1, (800, 3))
+    tgt = src + [0.1, 0.0, -0.05]
+    corr = np.c_[np.arange(100), np.arange(100)]
+    res = qreg3d.register(src, tgt, corr)
+    p, q = res.correspondences
+    np.testing.assert_array_equal(p, src[:100])
+    np.testing.assert_array_equal(q, tgt[:100])
+    assert res.inliers.max() < len(p) and "correspondences" not in res.to_dict()

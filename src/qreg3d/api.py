@@ -43,6 +43,9 @@ class RegistrationResult:
         covariance: (6, 6) ``sigma^2 information^-1`` (sigma^2: the residual variance), same order.
         tolerance: (degrees, translation) the question ``confidence`` answers: P(rotation error <= degrees and
             translation error <= translation).
+        correspondences: ``(p (K, 3), q (K, 3))`` float64, the matched coordinates the pose was fitted on
+            (source frame, target frame), in the order ``inliers`` indexes (``register_clouds``: its feature
+            matches); not part of ``to_dict``.
     """
 
     transformation: np.ndarray
@@ -61,6 +64,7 @@ class RegistrationResult:
     information: np.ndarray | None = None
     covariance: np.ndarray | None = None
     tolerance: tuple | None = None
+    correspondences: tuple | None = field(default=None, repr=False, compare=False)
 
     def __repr__(self) -> str:
         return (f"RegistrationResult(method={self.method!r}, fitness={self.fitness:.3f}, inliers={self.num_inliers}, "
@@ -147,7 +151,8 @@ def register(source, target, correspondences, *, method: str = "qreg", scores=No
         num_hypotheses=est.num_hypotheses, timings=timings, method=method, inlier_threshold=threshold,
         reliable=verdict.reliable, confidence=verdict.confidence, message=message,
         diagnostics=dict(est.diagnostics, trust=verdict.evidence, uncertainty=unc.to_dict()),
-        information=unc.information, covariance=unc.covariance, tolerance=verdict.evidence["tolerance"])
+        information=unc.information, covariance=unc.covariance, tolerance=verdict.evidence["tolerance"],
+        correspondences=(p, q))
 
 
 def _options(estimator, method: str, options: dict):

@@ -186,12 +186,9 @@ def prepare(source, target, *, correspondences=None, voxel_size=None, transforma
             m = match_clouds(source, target, voxel_size)
             matches = m.p, m.q
         return np.asarray(transformation, dtype=np.float64), matches
-    if matches is not None:
-        return api.register(source, target, matches, method=method), matches
-    # register_clouds' two steps, so that the lines are its matches in the order res.inliers indexes
-    m = match_clouds(source, target, voxel_size)
-    res = api.register(m.dense_source, m.dense_target, (m.p, m.q), method=method, scores=m.scores)
-    return res, (m.p, m.q)
+    res = (api.register(source, target, matches, method=method) if matches is not None
+           else api.register_clouds(source, target, voxel_size=voxel_size, method=method))
+    return res, res.correspondences  # the matches the pose was fitted on, in the order res.inliers indexes
 
 
 def serve(result, source, target, correspondences=None, *, host: str = "127.0.0.1", port: int = 8080,
@@ -204,7 +201,7 @@ def serve(result, source, target, correspondences=None, *, host: str = "127.0.0.
             (4, 4) source -> target matrix (then inliers are counted under it with ``inlier_threshold``).
         source: (N, 3) points, in the source frame.  target: (M, 3) points, in the target frame.
         correspondences: optional ``(p (K, 3), q (K, 3))`` match coordinates (source / target frame) in the
-            order ``result.inliers`` indexes; without them no lines are drawn.
+            order ``result.inliers`` indexes; default: ``result.correspondences`` (none for a bare matrix: no lines).
         host, port: where to listen (viser takes the next free port if ``port`` is busy; ``port=0``: any
             free port; ``server.get_port()`` says which).  block: serve until Ctrl-C, then stop the server;
             False: return at once (the server runs in a background thread; call ``server.stop()``).
@@ -218,6 +215,8 @@ def serve(result, source, target, correspondences=None, *, host: str = "127.0.0.
     check_address(host, port, allow_remote)
     source, target = as_points(source, "source"), as_points(target, "target")
     p = q = None
+    if correspondences is None:  # a RegistrationResult keeps the matches it was fitted on
+        correspondences = getattr(result, "correspondences", None)
     if correspondences is not None:
         p, q = correspondence_points(tuple(correspondences), source, target)
     if isinstance(result, np.ndarray) or isinstance(result, (list, tuple)):
