@@ -155,9 +155,9 @@ def test_match_clouds_is_the_front_end_of_register_clouds():
     with pytest.raises(ValueError, match="checkpoint= is for features='learned'"):
         qreg3d.frontend.match_clouds(src, tgt, 0.05, checkpoint="x.pt")
     for bad in (0, -1.0, float("nan"), "3"):
-        with pytest.raises(ValueError, match="orient_voxels must be a positive number or None"):
+        with pytest.raises(ValueError, match="orient_voxels must be a number > 0 or None"):
             qreg3d.frontend.match_clouds(src, tgt, 0.05, orient_voxels=bad)
-        with pytest.raises(ValueError, match="orient_radius must be a positive number or None"):
+        with pytest.raises(ValueError, match="orient_radius must be a number > 0 or None"):
             qreg3d.frontend.fpfh_correspondences(src, tgt, 0.05, orient_radius=bad)
 
 

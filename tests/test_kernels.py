@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from helpers import DATA
 
+import qreg3d
 from qreg3d.core import kernels
 from qreg3d.core.surface import fit_local_quadrics, local_frames, neighbourhoods
 
@@ -101,6 +102,7 @@ def test_quadric_frames_is_blocked_consistently():
 
 _DIGEST = """
 import hashlib, numpy as np
+import qreg3d
 from qreg3d.core import kernels
 from qreg3d.core.surface import neighbourhoods
 rng = np.random.default_rng(5)
@@ -127,6 +129,7 @@ def test_cache_falls_back_to_a_user_dir_when_the_package_is_read_only(tmp_path):
     # root can write anywhere, so the read-only package folder is simulated: os.access says no for it
     code = f"""
 import os
+import qreg3d
 from qreg3d.core import kernels
 pkg = os.path.dirname(kernels.__file__)
 real = os.access
@@ -147,3 +150,32 @@ def test_import_compiles_nothing():
     out = run_python("import sys, qreg3d; print(sorted(m for m in ('numba', 'scipy.stats', 'open3d', 'torch') "
                      "if m in sys.modules))")
     assert out == "[]"
+
+
+_FORK_AND_THREADS = """
+import numpy as np, qreg3d
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
+import multiprocessing as mp
+rng = np.random.default_rng(0)
+src = rng.uniform(-1, 1, (3000, 3)); tgt = src + 0.1
+corr = np.c_[np.arange(300), np.arange(300)]
+def job(i):
+    return qreg3d.register(src, tgt, corr, seed=i).fitness
+if __name__ == "__main__":
+    job(0)  # the kernels have run in the parent before it forks
+    with ProcessPoolExecutor(2, mp_context=mp.get_context("fork")) as pool:
+        assert list(pool.map(job, range(4))) == [1.0] * 4
+    with ThreadPoolExecutor(2) as pool:
+        assert list(pool.map(job, range(4))) == [1.0] * 4
+    print("ok")
+"""
+
+
+def test_kernels_survive_fork_and_threads(tmp_path):
+    """A process that registers, then forks (multiprocessing's default on Linux), and two threads registering at
+    once: numba's parallel threading layers crash or abort in one of these; the serial kernels do not."""
+    script = tmp_path / "fork_threads.py"
+    script.write_text(_FORK_AND_THREADS)
+    env = dict(os.environ, PYTHONPATH=str(Path(qreg3d.__file__).parents[1]))
+    out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300, env=env)
+    assert out.returncode == 0 and "ok" in out.stdout, out.stderr[-2000:]

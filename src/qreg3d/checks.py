@@ -8,8 +8,8 @@ import math
 import numpy as np
 
 __all__ = ["Bounds", "NEIGHBOURS", "NON_NEGATIVE", "NON_NEGATIVE_INT", "NUM_CORRESPONDENCES", "POSITIVE", "POSITIVE_INT", "RATIO",
-           "as_points", "check_scores", "check_threshold", "correspondence_points", "integer",
-           "real_number"]
+           "as_points", "check_scores", "check_threshold", "correspondence_points", "integer", "one_of",
+           "only_with", "real_number"]
 
 
 class Bounds:
@@ -36,10 +36,10 @@ class Bounds:
             return False
         return self.high is None or value <= self.high
 
-    def check(self, name: str, value):
-        """``value`` if allowed, else ValueError naming ``name`` and the range."""
-        if not self.contains(value):
-            raise ValueError(f"{name} must be {self.describe()}, got {value!r}")
+    def check(self, name: str, value, *, optional: bool = False):
+        """``value`` if allowed (``optional``: None too), else ValueError naming ``name`` and the range."""
+        if not (self.contains(value) or (optional and value is None)):
+            raise ValueError(f"{name} must be {self.describe()}{' or None' if optional else ''}, got {value!r}")
         return value
 
     def __call__(self, text: str):  # argparse: "argument --K: must be an integer >= 3, got '0'"
@@ -59,6 +59,19 @@ NON_NEGATIVE = Bounds(float, 0)  # a loader's voxel size (0: keep every point)
 RATIO = Bounds(float, 0, open_low=True, high=1)  # shares of true matches
 NUM_CORRESPONDENCES = Bounds(int, 3)  # every estimator needs at least 3 matches
 NEIGHBOURS = Bounds(int, 9)  # neighbours per local quadric (api.register: 8 coefficients + 1)
+
+
+def one_of(name: str, value, choices):
+    """``value`` if it is one of ``choices``, else ValueError naming ``name`` and listing them."""
+    if not isinstance(value, str) or value not in choices:
+        raise ValueError(f"unknown {name} {value!r}; available: {', '.join(map(str, choices))}")
+    return value
+
+
+def only_with(option: str, given: bool, allowed: bool, context: str) -> None:
+    """ValueError ``"<option> is for <context>"`` when an option is given where it has no effect."""
+    if given and not allowed:
+        raise ValueError(f"{option} is for {context}")
 
 
 def real_number(x, name: str) -> float:

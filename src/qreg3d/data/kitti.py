@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..checks import one_of
 from .files import (first_dir, first_file, layout_loader, load_cloud, read_metadata, resolve_voxel,
                     warn_skipped)
 from .io import PointCloudIOError, read_text, small_array
@@ -100,8 +101,7 @@ def select_test_pairs(poses, min_distance: float = 10.0, rule: str = "fcgf", win
     """
     pos = np.asarray(poses, dtype=np.float64)[:, :3, 3]
     n, pairs, cur = len(pos), [], 0
-    if rule not in ("fcgf", "strict"):
-        raise ValueError(f"unknown rule {rule!r}; expected 'fcgf' or 'strict'")
+    one_of("rule", rule, ("fcgf", "strict"))
     while cur < n:
         d = np.linalg.norm(pos[cur:cur + window] - pos[cur], axis=1)
         far = np.flatnonzero(d > min_distance if rule == "fcgf" else d >= min_distance)

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..checks import NON_NEGATIVE_INT
 from ..preprocess import voxel_downsample
 from .depth import scan_pair
 from .files import resolve_voxel
@@ -41,8 +42,7 @@ SUITES = {  # depth-camera suites: scene kind, requested overlap range, accepted
 
 
 def _check(seed, limit):
-    if int(seed) != seed or seed < 0:
-        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    NON_NEGATIVE_INT.check("seed", seed)
     limit = DEFAULT_LIMIT if limit is None else int(limit)
     if limit < 0:
         raise ValueError(f"limit must be >= 0, got {limit}")

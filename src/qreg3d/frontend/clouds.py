@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..checks import Bounds, as_points
+from ..checks import POSITIVE, Bounds, as_points, one_of, only_with
 from ..preprocess import voxel_downsample
 from .matching import MAX_KEYPOINTS, MIN_FEATURE_POINTS, check_ratio, check_top_k, fpfh_correspondences
 
@@ -51,14 +51,10 @@ class Matches:
 def _check_options(features, mutual, checkpoint, max_keypoints, voxel_size, orient_voxels, ratio, top_k) -> dict:
     """ValueError naming the first option of :func:`match_clouds` that is out of range or does not fit
     ``features``; returns the keypoint-cap keyword for the front end ({} for "auto")."""
-    if features not in FEATURES:
-        raise ValueError(f"unknown features {features!r}; available: {', '.join(map(repr, FEATURES))}")
-    if checkpoint is not None and features != "learned":
-        raise ValueError("checkpoint= is for features='learned'")
-    if ratio is not None and features != "fpfh":
-        raise ValueError("ratio= is for features='fpfh'")
-    if top_k != 1 and features != "fpfh":
-        raise ValueError("top_k= is for features='fpfh'")
+    one_of("features", features, FEATURES)
+    only_with("checkpoint=", checkpoint is not None, features == "learned", "features='learned'")
+    only_with("ratio=", ratio is not None, features == "fpfh", "features='fpfh'")
+    only_with("top_k=", top_k != 1, features == "fpfh", "features='fpfh'")
     check_ratio(ratio)
     check_top_k(top_k, True if mutual is None else mutual)
     auto = isinstance(max_keypoints, str) and max_keypoints == "auto"
@@ -66,11 +62,8 @@ def _check_options(features, mutual, checkpoint, max_keypoints, voxel_size, orie
         raise ValueError(f"max_keypoints must be 'auto', None (all) or {KEYPOINT_CAP.describe()}, "
                          f"got {max_keypoints!r}")
     cap = {} if auto else {"max_keypoints": max_keypoints}
-    if not (isinstance(voxel_size, (int, float)) and np.isfinite(voxel_size) and voxel_size > 0):
-        raise ValueError(f"voxel_size must be a positive number, got {voxel_size!r}")
-    if orient_voxels is not None and not (isinstance(orient_voxels, (int, float)) and np.isfinite(orient_voxels)
-                                          and orient_voxels > 0):
-        raise ValueError(f"orient_voxels must be a positive number or None, got {orient_voxels!r}")
+    POSITIVE.check("voxel_size", voxel_size)
+    POSITIVE.check("orient_voxels", orient_voxels, optional=True)
     return cap
 
 

@@ -7,7 +7,7 @@ import numpy as np
 from scipy import sparse
 from scipy.spatial import cKDTree
 
-from ..checks import POSITIVE_INT, as_points, point_indices
+from ..checks import POSITIVE, POSITIVE_INT, as_points, point_indices
 from ..preprocess import median_spacing, voxel_downsample
 
 __all__ = ["feature_points", "fpfh", "keypoint_subset", "orient_normals_by_curvature"]
@@ -33,8 +33,7 @@ def orient_normals_by_curvature(points: np.ndarray, normals: np.ndarray, radius:
     points, normals = np.asarray(points, dtype=np.float64), np.asarray(normals, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] != 3 or normals.shape != points.shape or not len(points):
         raise ValueError(f"points and normals must both be (N, 3) with N >= 1, got {points.shape} and {normals.shape}")
-    if not (np.isfinite(radius) and radius > 0):
-        raise ValueError(f"radius must be a positive number, got {radius!r}")
+    POSITIVE.check("radius", radius)
     n = len(points)
     tree = cKDTree(points)
     # sum_j (p_j - p_i) = S_i - c_i p_i, S_i the sum of p_i's c_i neighbours (itself included), without the
@@ -75,9 +74,7 @@ def fpfh(points: np.ndarray, voxel_size: float, *, normal_radius: float | None =
     Open3D's signs (the settings above).  ``indices``: (n,) int, describe only those points (their
     neighbourhoods still reach into every point): (n, 33 * len).
     """
-    if orient_radius is not None and not (isinstance(orient_radius, (int, float)) and np.isfinite(orient_radius)
-                                          and orient_radius > 0):
-        raise ValueError(f"orient_radius must be a positive number or None, got {orient_radius!r}")
+    POSITIVE.check("orient_radius", orient_radius, optional=True)
     o3d = _open3d()
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
     pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=normal_radius or 2 * voxel_size, max_nn=30))

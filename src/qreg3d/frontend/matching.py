@@ -4,6 +4,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ..checks import POSITIVE_INT, RATIO
 from .descriptors import feature_points, fpfh, keypoint_subset
 from .knn import nearest_neighbours
 
@@ -21,14 +22,13 @@ __all__ = ["MAX_KEYPOINTS", "MIN_FEATURE_POINTS", "check_ratio", "check_top_k", 
 
 
 def check_ratio(ratio):
-    if ratio is not None and not (isinstance(ratio, (int, float)) and not isinstance(ratio, bool)
-                                  and 0 < ratio <= 1):
-        raise ValueError(f"ratio must be a number in (0, 1] or None, got {ratio!r}")
+    """Lowe's ratio: a number in (0, 1] or None (no ratio test)."""
+    RATIO.check("ratio", ratio, optional=True)
 
 
 def check_top_k(top_k, mutual):
-    if isinstance(top_k, bool) or not isinstance(top_k, (int, np.integer)) or top_k < 1:
-        raise ValueError(f"top_k must be an integer >= 1, got {top_k!r}")
+    """Matches per point: an integer >= 1, and 1 with mutual matching."""
+    POSITIVE_INT.check("top_k", top_k)
     if top_k > 1 and mutual:
         raise ValueError("top_k > 1 keeps several matches per point, which mutual matching rules out; "
                          "pass mutual=False")

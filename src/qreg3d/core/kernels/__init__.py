@@ -4,7 +4,8 @@ Nothing is imported or compiled at ``import qreg3d``: :func:`warmup` (called by 
 stage, and timed apart as ``timings["warmup"]``) imports numba, points its on-disk cache somewhere writable and
 compiles (or loads from that cache) every kernel on a tiny input.  Kernels are ``cache=True``; numba keeps the
 cache beside the package, or where that is not writable in ``$NUMBA_CACHE_DIR`` if set, else in a user cache dir
-(:func:`cache_dir`).  Parallel over independent items only, so results do not depend on ``NUMBA_NUM_THREADS``.
+(:func:`cache_dir`).  Compiled serial (a fork or a second thread after a parallel call is unsafe with numba's
+threading layers, see _surface.py), so results do not depend on ``NUMBA_NUM_THREADS`` either.
 
 Example::
 

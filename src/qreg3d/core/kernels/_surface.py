@@ -136,7 +136,12 @@ def _frame(w, basis, scale, lam_out, axes, normal_out, P, g, s3, W, lam):
     return min(lam[1] - lam[0], lam[2] - lam[1]) / spread
 
 
-@njit(cache=True, parallel=True)
+# Compiled serial (prange runs as range): numba's parallel layers are not safe for a library's callers.  With the
+# OpenMP layer pip's numba picks, a process that forks after one parallel call (multiprocessing's default on
+# Linux: bench --workers, a user's Pool) crashes in the child (tests/test_kernels.py); the workqueue layer survives
+# fork but aborts when two threads call a kernel at once (dask workers, thread pools).  The loops keep prange to
+# say that the items are independent (docs/speed.md).
+@njit(cache=True)
 def quadric_frames(cloud, idx, centres, ridge, P, g, residual, eigenvalues, axes, normals, gap):
     """Fit a quadric through each centre to its neighbourhood and frame it (fit_local_quadrics + local_frames).
 

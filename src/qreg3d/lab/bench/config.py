@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .. import metrics
-from ...checks import NON_NEGATIVE, NON_NEGATIVE_INT, NUM_CORRESPONDENCES, POSITIVE, POSITIVE_INT, RATIO
+from ...checks import NON_NEGATIVE, NON_NEGATIVE_INT, NUM_CORRESPONDENCES, POSITIVE, POSITIVE_INT, RATIO, one_of
 from ...data import DATASETS, DEFAULTS
 from .specs import parse_method_spec
 
@@ -103,11 +103,10 @@ def resume_ignores() -> frozenset:
 
 def check_config(cfg: BenchConfig, protocol: str | None = None) -> None:
     """ValueError naming the first impossible setting (before any work: such runs would only record failures)."""
-    if cfg.dataset not in dataset_names():
-        raise ValueError(f"unknown dataset {cfg.dataset!r}; available: {', '.join(dataset_names())}")
+    one_of("dataset", cfg.dataset, dataset_names())
     protocol = protocol or cfg.protocol
-    if protocol is not None and protocol not in metrics.PROTOCOLS:
-        raise ValueError(f"unknown protocol {protocol!r}; available: {', '.join(sorted(metrics.PROTOCOLS))}")
+    if protocol is not None:
+        one_of("protocol", protocol, sorted(metrics.PROTOCOLS))
     if isinstance(cfg.methods, str) or not cfg.methods:
         raise ValueError(f"methods: expected a non-empty list of method specs, got {cfg.methods!r} "
                          f"(qreg3d.lab.bench.split_methods splits a 'qreg,q' string)")
