@@ -18,7 +18,7 @@ def shared_data():
 # CLI and the viewer): `python -m pytest -m "not lab"` runs the library's own tests alone.
 LAB_FILES = {"test_bench.py", "test_executors.py", "test_report.py", "test_metrics.py", "test_geotransformer.py",
              "test_trust.py", "test_cli.py", "test_cli_edges.py", "test_viewer.py", "test_learned.py",
-             "test_loaders.py", "test_real_and_synthetic_pairs.py"}
+             "test_loaders.py", "test_real_and_synthetic_pairs.py", "test_bench_records.py", "test_cli_trust.py"}
 
 
 def pytest_collection_modifyitems(items):
