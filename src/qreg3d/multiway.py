@@ -1,0 +1,314 @@
+"""Many scans, one frame: ``register_many`` = pairwise Q-REG edges, ICP-refined, checked over cycles, then a
+pose graph solved with ``scipy.optimize.least_squares`` on SE(3) (why scipy and not Open3D: docs/multiway.md).
+
+Frames: ``poses[i]`` (4, 4) maps points of cloud i into the frame of the reference cloud; an edge (i, j), i < j,
+holds the pose of cloud j (source) in the frame of cloud i (target), as 3DMatch's ``gt.log`` ``T_ij``.
+"""
+from __future__ import annotations
+
+import itertools
+from collections import deque
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
+
+from .api import register_clouds
+from .checks import as_points
+from .geometry import rotation_angle_deg, transform_points
+from .icp import icp, point_normals
+from .preprocess import voxel_downsample
+
+__all__ = ["CYCLE_ROTATION_DEG", "CYCLE_VOXELS", "MIN_FITNESS", "Edge", "MultiwayResult", "candidate_pairs",
+           "register_many"]
+
+CYCLE_ROTATION_DEG = 2.0  # a triangle of edges closes when its composed motion is under 2 deg ...
+CYCLE_VOXELS = 1.0  # ... and 1 feature voxel (correct ICP-refined edges close to < 0.3 deg, < 0.2 voxel)
+MIN_FITNESS = 0.05  # ICP inlier share below which a confident pose still cannot be refined: the edge is dropped
+ICP_SCHEDULE = (1.0, 0.5, 0.25)  # ICP cut-offs in feature voxels, coarse to fine
+MIN_POINTS = 100  # a cloud with fewer points (after the fine voxel) cannot give features and a surface
+
+
+@dataclass(frozen=True)
+class Edge:
+    """One pairwise registration: cloud ``j`` (source) -> frame of cloud ``i`` (target), i < j.
+
+    transformation: (4, 4) float64 after ICP.  confidence: Q-REG's calibrated confidence.  fitness: ICP's
+    inlier share.  information: (6, 6) float64 (rotation first, in frame i).  kept: used by the graph;
+    otherwise ``reason`` says why not.  seconds: time spent on the edge.
+    """
+
+    i: int
+    j: int
+    transformation: np.ndarray
+    confidence: float
+    fitness: float
+    information: np.ndarray
+    kept: bool
+    reason: str = ""
+    seconds: float = 0.0
+
+
+@dataclass(frozen=True)
+class MultiwayResult:
+    """Outcome of :func:`register_many`.
+
+    poses: list of (4, 4) float64 (cloud i -> reference frame) or None for an unregistered cloud.
+    edges: every candidate :class:`Edge`, kept or rejected.  unregistered: indices without a pose, with the reason
+    in ``messages``.  clouds: the input clouds (for :meth:`merged`).  reference: the index of the frame.
+    """
+
+    poses: list
+    edges: list
+    reference: int
+    clouds: list = field(repr=False)
+    messages: dict = field(default_factory=dict)
+    timings: dict = field(default_factory=dict)
+
+    @property
+    def unregistered(self) -> list[int]:
+        return [i for i, p in enumerate(self.poses) if p is None]
+
+    @property
+    def kept_edges(self) -> list[Edge]:
+        return [e for e in self.edges if e.kept]
+
+    def merged(self, voxel_size: float | None = None, *, return_labels: bool = False):
+        """(P, 3) float64: the registered clouds in the reference frame, voxel-downsampled at ``voxel_size``
+        (None: every point).  return_labels: also (P,) int64, the cloud each point comes from (of a voxel's
+        points, the one nearest its centroid)."""
+        idx = [i for i, p in enumerate(self.poses) if p is not None]
+        pts = np.concatenate([transform_points(self.poses[i], self.clouds[i]) for i in idx])
+        labels = np.concatenate([np.full(len(self.clouds[i]), i, np.int64) for i in idx])
+        if voxel_size:
+            from scipy.spatial import cKDTree
+
+            down = voxel_downsample(pts, voxel_size)
+            labels = labels[cKDTree(pts).query(down, workers=-1)[1]] if return_labels else labels
+            pts = down
+        return (pts, labels) if return_labels else pts
+
+
+def candidate_pairs(n: int, pairs="all") -> list[tuple[int, int]]:
+    """Candidate edges (i, j), i < j, of ``n`` clouds: "all" (every pair), "sequential" (neighbours and
+    second neighbours: each triangle (i, i+1, i+2) is a cycle to check), or a list of index pairs."""
+    if isinstance(pairs, str):
+        if pairs == "all":
+            return list(itertools.combinations(range(n), 2))
+        if pairs == "sequential":
+            return sorted((i, j) for i in range(n) for j in (i + 1, i + 2) if j < n)
+        raise ValueError(f"pairs must be 'all', 'sequential' or a list of (i, j), got {pairs!r}")
+    out = set()
+    for p in pairs:
+        if len(p) != 2 or not all(isinstance(x, (int, np.integer)) for x in p):
+            raise ValueError(f"pairs: expected (i, j) index pairs, got {p!r}")
+        i, j = sorted(int(x) for x in p)
+        if i == j or i < 0 or j >= n:
+            raise ValueError(f"pairs: ({p[0]}, {p[1]}) is not a pair of distinct indices in [0, {n - 1}]")
+        out.add((i, j))
+    return sorted(out)
+
+
+def _check_clouds(clouds, voxel_size) -> list[np.ndarray]:
+    if not np.isfinite(voxel_size) or voxel_size <= 0:
+        raise ValueError(f"voxel_size must be a positive finite number, got {voxel_size!r}")
+    clouds = [as_points(c, f"clouds[{i}]") for i, c in enumerate(clouds)]
+    if len(clouds) < 2:
+        raise ValueError(f"register_many needs at least 2 clouds, got {len(clouds)}")
+    for i, c in enumerate(clouds):
+        n = len(voxel_downsample(c, voxel_size / 2))
+        if n < MIN_POINTS:
+            raise ValueError(f"clouds[{i}]: {n} points at voxel {voxel_size / 2:g} (from {len(c)}), too few for "
+                             f"features and surfaces (at least {MIN_POINTS}); use a smaller voxel_size")
+    for a, b in itertools.combinations(range(len(clouds)), 2):
+        if clouds[a].shape == clouds[b].shape and np.array_equal(clouds[a], clouds[b]):
+            raise ValueError(f"clouds[{a}] and clouds[{b}] are the same cloud (duplicate input)")
+    return clouds
+
+
+def _edge_task(task) -> Edge:
+    """One edge, a picklable ``(i, j, source, target, fine_source, fine_target, target_normals, voxel, options)``
+    task: Q-REG on the scans, then ICP on the fine clouds (cut-offs ``ICP_SCHEDULE`` voxels)."""
+    import time
+
+    i, j, source, target, fine_source, fine_target, normals, voxel, options = task
+    start = time.perf_counter()
+    res = register_clouds(source, target, voxel_size=voxel, **options)
+    T, fit, info = res.transformation, 0.0, np.zeros((6, 6))
+    if res.reliable:
+        for f in ICP_SCHEDULE:
+            out = icp(fine_source, fine_target, T, max_distance=f * voxel, target_normals=normals)
+            T, fit, info = out.transformation, out.fitness, out.information
+    reason = "" if res.reliable else f"pairwise: {res.message}"
+    if res.reliable and fit < MIN_FITNESS:
+        reason = f"ICP fitness {fit:.3f} < {MIN_FITNESS}"
+    return Edge(i, j, T, float(res.confidence), float(fit), info, not reason, reason,
+                time.perf_counter() - start)
+
+
+def _closure(edges: dict, a: int, b: int, c: int) -> tuple[float, float]:
+    """(rotation deg, translation) of ``T_ac^-1 T_ab T_bc``, the motion around triangle a < b < c."""
+    D = np.linalg.solve(edges[a, c].transformation, edges[a, b].transformation @ edges[b, c].transformation)
+    return float(rotation_angle_deg(D[:3, :3])), float(np.linalg.norm(D[:3, 3]))
+
+
+def _cycle_check(edges: list[Edge], voxel: float, reference: int) -> list[Edge]:
+    """Reject the edges that triangles contradict: repeatedly drop the edge on the most open triangles net of
+    closed ones (ties: lowest confidence x fitness, then index) until every triangle of kept edges closes.  Then
+    a cloud (not the reference) that lost at least as many edges so as it keeps, none of which closes a triangle,
+    is cut off too: its evidence disagrees and nothing confirms any of it."""
+    kept = {(e.i, e.j): e for e in edges if e.kept}
+    closes = {}
+    for a, b, c in itertools.combinations(sorted({k for e in kept for k in e}), 3):
+        if (a, b) in kept and (b, c) in kept and (a, c) in kept:
+            rot, trans = _closure(kept, a, b, c)
+            closes[a, b, c] = rot < CYCLE_ROTATION_DEG and trans < CYCLE_VOXELS * voxel
+    reasons, alive = {}, dict(closes)
+    while not all(alive.values()):
+        score = {}
+        for tri, ok in alive.items():
+            for e in itertools.combinations(tri, 2):
+                score[e] = score.get(e, 0) + (-1 if ok else 1)
+        worst = min(score, key=lambda e: (-score[e], kept[e].confidence * kept[e].fitness, e))
+        reasons[worst] = "inconsistent with the cycles through it"
+        alive = {t: ok for t, ok in alive.items() if worst not in itertools.combinations(t, 2)}
+    confirmed = {e for t, ok in alive.items() if ok for e in itertools.combinations(t, 2)}
+    for k in sorted({x for e in reasons for x in e} - {reference}):
+        lost = sum(k in e for e in reasons)
+        mine = [e for e in kept if k in e and e not in reasons]
+        if mine and lost >= len(mine) and not any(e in confirmed for e in mine):
+            for e in mine:
+                reasons[e] = f"cloud {k}'s edges disagree and none closes a cycle"
+    return [replace(e, kept=False, reason=reasons[e.i, e.j]) if (e.i, e.j) in reasons else e for e in edges]
+
+
+def _spanning_poses(n: int, edges: list[Edge], reference: int) -> list:
+    """Initial poses by breadth-first search from ``reference`` over kept edges (most confident first);
+    None where a cloud is not connected."""
+    adj = {k: [] for k in range(n)}
+    for e in sorted(edges, key=lambda e: (-e.confidence * e.fitness, e.i, e.j)):
+        if e.kept:
+            adj[e.i].append((e.j, e.transformation))
+            adj[e.j].append((e.i, np.linalg.inv(e.transformation)))
+    poses, todo = [None] * n, deque([reference])
+    poses[reference] = np.eye(4)
+    while todo:
+        a = todo.popleft()
+        for b, T in adj[a]:  # T maps b into a
+            if poses[b] is None:
+                poses[b] = poses[a] @ T
+                todo.append(b)
+    return poses
+
+
+def _optimise(poses: list, edges: list[Edge], reference: int) -> list:
+    """Least squares on SE(3): each free pose is ``exp(x) P0`` (x: rotation vector, translation), each kept edge
+    a residual ``L^T log(P_i^-1 P_j T_ij^-1)`` with ``L L^T`` its information scaled to unit trace per point."""
+    free = [k for k, p in enumerate(poses) if p is not None and k != reference]
+    col = {k: 6 * n for n, k in enumerate(free)}
+    used = [e for e in edges if e.kept and poses[e.i] is not None]
+    if not free or not used:
+        return poses
+    weights = []
+    for e in used:
+        info = e.information / max(e.information[3, 3], 1.0) + 1e-9 * np.eye(6)
+        weights.append(np.linalg.cholesky(info).T)
+
+    def pose(x, k):
+        if k not in col:
+            return poses[k]
+        d = x[col[k]:col[k] + 6]
+        R = Rotation.from_rotvec(d[:3]).as_matrix()
+        return np.block([[R @ poses[k][:3, :3], (R @ poses[k][:3, 3] + d[3:])[:, None]], [np.zeros((1, 3)), 1.0]])
+
+    def residuals(x):
+        out = []
+        for e, W in zip(used, weights):
+            E = np.linalg.solve(pose(x, e.i), pose(x, e.j)) @ np.linalg.inv(e.transformation)
+            out.append(W @ np.concatenate([Rotation.from_matrix(E[:3, :3]).as_rotvec(), E[:3, 3]]))
+        return np.concatenate(out)
+
+    sol = least_squares(residuals, np.zeros(6 * len(free)), method="trf", x_scale="jac", xtol=1e-12,
+                        ftol=1e-12, gtol=1e-12, max_nfev=200)
+    return [pose(sol.x, k) if p is not None else None for k, p in enumerate(poses)]
+
+
+def _map(map_fn, tasks):
+    return list(map(_edge_task, tasks)) if map_fn is None else list(map_fn(_edge_task, tasks))
+
+
+def _edge_residual(poses, e: Edge) -> tuple[float, float]:
+    E = np.linalg.solve(poses[e.i], poses[e.j]) @ np.linalg.inv(e.transformation)
+    return float(rotation_angle_deg(E[:3, :3])), float(np.linalg.norm(E[:3, 3]))
+
+
+def _solve(n: int, edges: list[Edge], reference: int, voxel: float):
+    """Spanning-tree start, least squares, then drop the kept edge the solution disagrees with most (beyond
+    the cycle tolerances) and solve again, until every kept edge agrees: cycles longer than triangles."""
+    while True:
+        poses = _optimise(_spanning_poses(n, edges, reference), edges, reference)
+        off = {}
+        for k, e in enumerate(edges):
+            if e.kept and poses[e.i] is not None:
+                rot, trans = _edge_residual(poses, e)
+                if rot > CYCLE_ROTATION_DEG or trans > CYCLE_VOXELS * voxel:
+                    off[k] = rot / CYCLE_ROTATION_DEG + trans / (CYCLE_VOXELS * voxel)
+        if not off:
+            return poses, edges
+        k = max(off, key=lambda k: (off[k], -k))
+        edges = list(edges)
+        edges[k] = replace(edges[k], kept=False, reason="disagrees with the optimised graph")
+
+
+def register_many(clouds,
+                  voxel_size: float,
+                  *,
+                  pairs="all",
+                  reference: int = 0,
+                  map_fn=None,
+                  **options) -> MultiwayResult:
+    """Register many scans into the frame of one: pairwise :func:`qreg3d.register_clouds` edges, each refined by
+    point-to-plane ICP (:func:`qreg3d.icp.icp`), kept only when Q-REG calls the pose reliable, ICP finds overlap
+    and the triangles of edges close; then a pose graph (least squares on SE(3)).  Deterministic.
+
+    Args:
+        clouds: sequence of (N_i, 3) raw scans (numpy, torch or open3d), at least 2, no two the same.
+        voxel_size: feature voxel of :func:`~qreg3d.register_clouds` (> 0); ICP runs on the clouds at a quarter.
+        pairs: candidate edges: "all" (up to a few dozen scans), "sequential" (i -> i+1, i+2), or (i, j) pairs.
+        reference: the cloud whose frame the poses are in.
+        map_fn: optional ``map``-like ``(function, tasks) -> results in task order`` running the edges (a process
+            pool's ``map``, a Dask client's ...); default: the built-in ``map``, in this process.
+        **options: passed to :func:`~qreg3d.register_clouds` (method, features, ...).
+    Returns:
+        MultiwayResult: ``poses[i]`` (4, 4) cloud i -> cloud ``reference``, or None where unregistered.
+
+    Example:
+        >>> res = qreg3d.register_many([scan0, scan1, scan2], voxel_size=0.05)   # doctest: +SKIP
+        >>> res.poses[2]                      # (4, 4): scan2 -> frame of scan0
+        >>> model = res.merged(0.02)          # (P, 3) merged, voxelised model
+    """
+    import time
+
+    start = time.perf_counter()
+    clouds = _check_clouds(list(clouds), voxel_size)
+    n = len(clouds)
+    if not isinstance(reference, (int, np.integer)) or not 0 <= reference < n:
+        raise ValueError(f"reference must be an index in [0, {n - 1}], got {reference!r}")
+    fine = [voxel_downsample(c, voxel_size / 4) for c in clouds]
+    normals = [point_normals(f) for f in fine]
+    tasks = [(i, j, clouds[j], clouds[i], fine[j], fine[i], normals[i], voxel_size, options)
+             for i, j in candidate_pairs(n, pairs)]
+    t_edges = time.perf_counter()
+    edges = _cycle_check(_map(map_fn, tasks), voxel_size, reference)
+    t_graph = time.perf_counter()
+    poses, edges = _solve(n, edges, reference, voxel_size)
+    messages = {}
+    for k in range(n):
+        if poses[k] is None:
+            mine = [e for e in edges if k in (e.i, e.j)]
+            why = "; ".join(f"({e.i}, {e.j}): {e.reason}" for e in mine if not e.kept) or "no candidate edge"
+            messages[k] = f"cloud {k} is not connected to cloud {reference} by a kept edge ({why})"
+    timings = {"edges": t_graph - t_edges, "graph": time.perf_counter() - t_graph,
+               "total": time.perf_counter() - start}
+    return MultiwayResult(poses, edges, int(reference), clouds, messages, timings)

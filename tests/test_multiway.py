@@ -1,0 +1,199 @@
+"""register_many: a synthetic room scanned while turning (edges computed once, then corrupted on purpose through
+``map_fn``), bad input, determinism across thread counts, the fine step (icp, register(refine="icp")), the CLI,
+and the real bunny scans (skipped without shared/data)."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("open3d")  # FPFH front end
+from qreg3d import register_clouds, register_many  # noqa: E402
+from qreg3d.data.synthetic import make_scene, render_scan  # noqa: E402
+from qreg3d.geometry import rotation_error_deg  # noqa: E402
+from qreg3d.icp import icp, se3_exp  # noqa: E402
+
+DATA = Path(os.environ.get("QREG3D_DATA", Path(__file__).resolve().parents[1].parent / "shared" / "data"))
+VOXEL = 0.08
+WRONG = se3_exp([0.3, -0.2, 0.1, 0.4, -0.3, 0.2])  # 21 deg, 0.54 m
+
+
+def _camera(yaw: float, pitch: float = -0.35) -> np.ndarray:
+    """Depth-camera pose (x right, y down, z forward) -> room frame (z up), 1.4 m high, looking down 20 deg."""
+    forward = np.array([np.cos(yaw) * np.cos(pitch), np.sin(yaw) * np.cos(pitch), np.sin(pitch)])
+    right = np.cross(forward, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = np.c_[right, np.cross(forward, right), forward], [0.0, 0.0, 1.4]
+    return T
+
+
+@pytest.fixture(scope="module")
+def room():
+    """5 depth scans of a synthetic room, turning 15 deg per scan; GT poses scan k -> scan 0; all 10 edges."""
+    scene = make_scene("room", 0)
+    cams = [_camera(np.radians(15 * k)) for k in range(5)]
+    clouds = [render_scan(scene, C, np.random.default_rng(k), resolution=(160, 120)) for k, C in enumerate(cams)]
+    gt = [np.linalg.inv(cams[0]) @ C for C in cams]
+    cache = {}
+
+    def record(fn, tasks):
+        for t in tasks:
+            cache[t[0], t[1]] = fn(t)
+            yield cache[t[0], t[1]]
+
+    clean = register_many(clouds, VOXEL, map_fn=record)
+    return clouds, gt, cache, clean
+
+
+def _replay(cache, wrong=()):
+    """A map_fn that returns the recorded edges, those in ``wrong`` with a wrong pose (still confident)."""
+    def run(fn, tasks):
+        for t in tasks:
+            e = cache[t[0], t[1]]
+            yield replace(e, transformation=e.transformation @ WRONG) if (e.i, e.j) in wrong else e
+    return run
+
+
+def _max_errors(poses, gt, skip=()):
+    rot = max(float(rotation_error_deg(P[:3, :3], G[:3, :3])) for k, (P, G) in enumerate(zip(poses, gt))
+              if k not in skip)
+    return rot, max(float(np.linalg.norm(P[:3, 3] - G[:3, 3])) for k, (P, G) in enumerate(zip(poses, gt))
+                    if k not in skip)
+
+
+def test_room_clean(room):
+    clouds, gt, cache, res = room
+    assert res.unregistered == []
+    rot, trans = _max_errors(res.poses, gt)
+    assert rot < 0.5 and trans < 0.02, (rot, trans)
+    model, labels = res.merged(0.05, return_labels=True)
+    assert model.shape[1] == 3 and len(model) == len(labels) and set(labels.tolist()) == set(range(5))
+
+
+@pytest.mark.parametrize("pairs, wrong", [("all", (1, 2)), ("sequential", (1, 2)), ("all", (0, 3))])
+def test_one_wrong_edge_is_rejected_and_the_map_unaffected(room, pairs, wrong):
+    clouds, gt, cache, clean = room
+    res = register_many(clouds, VOXEL, pairs=pairs, map_fn=_replay(cache, {wrong}))
+    edge = next(e for e in res.edges if (e.i, e.j) == wrong)
+    assert not edge.kept and "inconsistent" in edge.reason
+    assert res.unregistered == []
+    rot, trans = _max_errors(res.poses, gt)
+    assert rot < 0.5 and trans < 0.02, (rot, trans)
+
+
+def test_every_edge_of_one_scan_wrong_leaves_it_unregistered(room):
+    clouds, gt, cache, clean = room
+    res = register_many(clouds, VOXEL, map_fn=_replay(cache, {(k, 4) for k in range(4)}))
+    assert res.unregistered == [4] and "not connected" in res.messages[4]
+    assert all(not e.kept for e in res.edges if 4 in (e.i, e.j))
+    rot, trans = _max_errors(res.poses, gt, skip={4})
+    assert rot < 0.5 and trans < 0.02
+    assert len(res.merged()) == sum(len(c) for c in clouds[:4])
+
+
+def test_a_scan_that_overlaps_nothing_is_unregistered(room):
+    clouds, gt, cache, clean = room
+    other = render_scan(make_scene("objects", 3), _camera(0.0), np.random.default_rng(9), resolution=(160, 120),
+                        voxel_size=0.01)
+    res = register_many([clouds[0], clouds[1], other], VOXEL, pairs=[(0, 1), (0, 2), (1, 2)])
+    assert res.unregistered == [2] and "low confidence" in res.messages[2]
+    assert res.poses[1] is not None
+
+
+def test_bad_input_is_named(room):
+    clouds = room[0]
+    with pytest.raises(ValueError, match="at least 2 clouds"):
+        register_many(clouds[:1], VOXEL)
+    with pytest.raises(ValueError, match=r"clouds\[1\]: .* too few"):
+        register_many([clouds[0], clouds[1][:50]], VOXEL)
+    with pytest.raises(ValueError, match="duplicate"):
+        register_many([clouds[0], clouds[1], clouds[0].copy()], VOXEL)
+    with pytest.raises(ValueError, match="shape"):
+        register_many([clouds[0], np.zeros((10, 2))], VOXEL)
+    with pytest.raises(ValueError, match="pairs"):
+        register_many(clouds[:2], VOXEL, pairs=[(0, 0)])
+    with pytest.raises(ValueError, match="reference"):
+        register_many(clouds[:2], VOXEL, reference=2)
+
+
+_SCRIPT = """
+import hashlib, numpy as np, sys
+sys.path.insert(0, {tests!r})
+from test_multiway import _camera
+from qreg3d import register_many
+from qreg3d.data.synthetic import make_scene, render_scan
+scene = make_scene("room", 0)
+clouds = [render_scan(scene, _camera(np.radians(15 * k)), np.random.default_rng(k), resolution=(160, 120))
+          for k in range(3)]
+res = register_many(clouds, {voxel}, pairs="sequential")
+print(hashlib.sha256(np.stack(res.poses).tobytes()).hexdigest())
+"""
+
+
+def test_same_poses_bit_for_bit_across_thread_counts():
+    script = _SCRIPT.format(tests=str(Path(__file__).parent), voxel=VOXEL)
+    out = []
+    for threads in ("1", "2"):
+        env = dict(os.environ, OMP_NUM_THREADS=threads, OPENBLAS_NUM_THREADS=threads, MKL_NUM_THREADS=threads)
+        run = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=300)
+        assert run.returncode == 0, run.stderr[-2000:]
+        out.append(run.stdout.split()[-1])
+    assert out[0] == out[1]
+
+
+def test_icp_recovers_a_small_motion_and_refine_option(room):
+    clouds, gt, cache, clean = room
+    T = np.linalg.inv(gt[1])  # scan 0 -> frame of scan 1 ... as source -> target: scan 1 -> scan 0 is gt[1]
+    start = gt[1] @ se3_exp([0.01, -0.01, 0.02, 0.03, -0.02, 0.01])
+    res = icp(clouds[1], clouds[0], start, max_distance=0.1)
+    assert rotation_error_deg(res.transformation[:3, :3], gt[1][:3, :3]) < 0.3
+    assert np.linalg.norm(res.transformation[:3, 3] - gt[1][:3, 3]) < 0.01 and T.shape == (4, 4)
+    plain = register_clouds(clouds[1], clouds[0], voxel_size=VOXEL)
+    fine = register_clouds(clouds[1], clouds[0], voxel_size=VOXEL, refine="icp")
+    assert "icp" in fine.diagnostics and "icp" not in plain.diagnostics
+    err = lambda r: np.linalg.norm(r.translation - gt[1][:3, 3])  # noqa: E731
+    assert err(fine) < 0.01 and err(fine) <= err(plain) + 1e-3
+    with pytest.raises(ValueError, match="refine"):
+        register_clouds(clouds[1], clouds[0], voxel_size=VOXEL, refine="gicp")
+
+
+def test_cli_register_many(room, tmp_path):
+    from qreg3d.cli import main
+    from qreg3d.data.io import read_points, write_points
+
+    paths = []
+    for k, c in enumerate(room[0][:3]):
+        paths.append(str(tmp_path / f"s{k}.npy"))
+        write_points(paths[-1], c)
+    out, model = tmp_path / "poses.txt", tmp_path / "model.ply"
+    assert main(["register-many", *paths, "--voxel-size", str(VOXEL), "--pairs", "sequential", "-o", str(out),
+                 "--merged", str(model)]) == 0
+    text = out.read_text().splitlines()
+    assert text[1] == f"0 {paths[0]}" and len(text) == 1 + 3 * 5
+    P2 = np.array([[float(v) for v in line.split()] for line in text[12:16]])
+    assert np.linalg.norm(P2[:3, 3] - room[1][2][:3, 3]) < 0.02
+    assert len(read_points(model)) > 1000
+    assert main(["register-many", paths[0], "--voxel-size", "0.1"]) == 2  # one scan: a one-line error
+
+
+@pytest.mark.skipif(not (DATA / "stanford_bunny").is_dir(), reason="shared/data/stanford_bunny not present")
+def test_bunny_four_scans_within_1deg_1mm():
+    from qreg3d.data.io import read_points
+    from qreg3d.data.stanford import read_poses_4x4
+
+    root = DATA / "stanford_bunny"
+    M = read_poses_4x4(root / "poses_4x4.txt")
+    names = ["bun000", "bun045", "bun090", "bun180"]
+    gt = [np.linalg.inv(M[names[0]]) @ M[n] for n in names]
+    clouds = [read_points(root / f"{n}.ply") for n in names]
+    # the 4 overlapping pairs (000-180 and 045-180 see opposite sides: the benchmark shows them rejected)
+    res = register_many(clouds, 0.003, pairs=[(0, 1), (0, 2), (1, 2), (2, 3)])
+    assert res.unregistered == []
+    rot, trans = _max_errors(res.poses, gt)
+    assert rot < 1.0 and trans < 0.001, (rot, trans)
