@@ -134,6 +134,53 @@ def open3d_multiway(clouds, voxel):
     return poses, {(j, i): np.linalg.inv(T) for (i, j), T in edges.items()}, seconds, time.perf_counter() - start
 
 
+def gt_icp_map(gt):
+    """A ``map_fn`` for register_many whose edges are ICP (the same schedule) started from the GT pose instead
+    of Q-REG's: where the data's best alignment is (3DMatch's gt.log is off it by up to 2 deg on redkitchen)."""
+    from qreg3d.multiway import ICP_SCHEDULE, Edge
+    from qreg3d.icp import icp
+
+    def run(fn, tasks):
+        for i, j, _, _, fine_source, fine_target, normals, voxel, _ in tasks:
+            start, T = time.perf_counter(), np.linalg.inv(gt[i]) @ gt[j]
+            for f in ICP_SCHEDULE:
+                out = icp(fine_source, fine_target, T, max_distance=f * voxel, target_normals=normals)
+                T = out.transformation
+            ok = out.fitness >= 0.05
+            yield Edge(i, j, T, 1.0, out.fitness, out.information, ok, "" if ok else "no overlap",
+                       time.perf_counter() - start)
+    return run
+
+
+def icp_side_by_side(clouds, gt, pairs, voxel):
+    """ICP alone, ours vs Open3D's ``registration_icp`` (point-to-plane), same fine clouds (voxel / 4), same
+    schedule, same start (GT moved by 1 deg and half a voxel).  Rows: pair, ours s, Open3D s, |difference|."""
+    import open3d as o3d
+
+    from qreg3d.icp import icp, point_normals, se3_exp
+    from qreg3d.multiway import ICP_SCHEDULE
+    from qreg3d.preprocess import voxel_downsample
+
+    reg, rows = o3d.pipelines.registration, []
+    for i, j in pairs:
+        src, tgt = voxel_downsample(clouds[j], voxel / 4), voxel_downsample(clouds[i], voxel / 4)
+        start = np.linalg.inv(gt[i]) @ gt[j] @ se3_exp([0.0101, 0.0101, 0.0101, *(np.full(3, voxel / 2 / 3**0.5))])
+        t0 = time.perf_counter()
+        normals, T = point_normals(tgt), start
+        for f in ICP_SCHEDULE:
+            T = icp(src, tgt, T, max_distance=f * voxel, target_normals=normals).transformation
+        t1 = time.perf_counter()
+        ps, pt = (o3d.geometry.PointCloud(o3d.utility.Vector3dVector(c)) for c in (src, tgt))
+        pt.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(20))
+        U = start
+        for f in ICP_SCHEDULE:
+            U = reg.registration_icp(ps, pt, f * voxel, U, reg.TransformationEstimationPointToPlane()).transformation
+        t2 = time.perf_counter()
+        rows.append([f"({i}, {j})", len(src), f"{t1 - t0:.2f}", f"{t2 - t1:.2f}",
+                     f"{rotation_error_deg(T[:3, :3], U[:3, :3]):.3f}", f"{np.linalg.norm(T[:3, 3] - U[:3, 3]):.2g}"])
+    return rows
+
+
 def open3d_on_our_edges(result, voxel):
     """The optimiser alone: our kept edges and start poses through Open3D's ``global_optimization``.
     Returns (poses, seconds)."""
@@ -186,19 +233,22 @@ def run_scene(scene: str):
     o3d_poses, o3d_edges, o3d_seconds, _ = open3d_multiway(clouds, voxel)
     t_o3d = time.perf_counter() - start
     err_o3d = _pose_errors(o3d_poses, gt)
+    err_ref = _pose_errors(register_many(clouds, voxel, map_fn=gt_icp_map(gt)).poses, gt)
     summary = [_row(scene, "qreg3d register_many", err_ours,
                     [(e.i, e.j, e.transformation, e.kept) for e in ours.edges], gt, voxel,
                     [e.seconds for e in ours.edges], t_ours, unit),
                _row(scene, "Open3D multiway tutorial", err_o3d,
                     [(i, j, T, True) for (i, j), T in o3d_edges.items()], gt, voxel, o3d_seconds, t_o3d, unit)]
-    per_scan = [[scene, name, _fmt(a[0]), _fmt(a[1], *unit), _fmt(b[0]), _fmt(b[1], *unit)]
-                for name, a, b in zip(names, err_ours, err_o3d)]
+    per_scan = [[scene, name, _fmt(a[0]), _fmt(a[1], *unit), _fmt(b[0]), _fmt(b[1], *unit), _fmt(c[0]),
+                 _fmt(c[1], *unit)] for name, a, b, c in zip(names, err_ours, err_o3d, err_ref)]
     go_poses, t_go = open3d_on_our_edges(ours, voxel)
     err_go = _pose_errors(go_poses, gt)
-    optimiser = [scene, len(ours.kept_edges), _fmt(max(e[0] for e in err_ours)), _fmt(max(e[1] for e in err_ours), *unit),
-                 f"{ours.timings['graph'] * 1000:.0f}", _fmt(max(e[0] for e in err_go)),
-                 _fmt(max(e[1] for e in err_go), *unit), f"{t_go * 1000:.0f}"]
-    return summary, per_scan, optimiser
+    worst = [(np.nanmax([e[0] for e in err]), np.nanmax([e[1] for e in err])) for err in (err_ours, err_go)]
+    optimiser = [scene, len(ours.kept_edges), _fmt(worst[0][0]), _fmt(worst[0][1], *unit),
+                 f"{ours.timings['graph'] * 1000:.0f}", _fmt(worst[1][0]), _fmt(worst[1][1], *unit),
+                 f"{t_go * 1000:.0f}"]
+    icp_rows = [[scene, *r] for r in icp_side_by_side(clouds, gt, [(e.i, e.j) for e in ours.kept_edges][:3], voxel)]
+    return summary, per_scan, optimiser, icp_rows
 
 
 def main(argv=None) -> int:
@@ -206,12 +256,13 @@ def main(argv=None) -> int:
     ap.add_argument("--scenes", default=",".join(SCENES), help="comma-separated: " + ", ".join(SCENES))
     ap.add_argument("--out", default=str(Path(__file__).with_name("results_multiway.md")))
     args = ap.parse_args(argv)
-    summary, per_scan, optimiser = [], [], []
+    summary, per_scan, optimiser, icp_rows = [], [], [], []
     for scene in args.scenes.split(","):
-        s, p, o = run_scene(scene)
+        s, p, o, i = run_scene(scene)
         summary += s
         per_scan += p
         optimiser.append(o)
+        icp_rows += i
         print(f"{scene}: done", flush=True)
     text = "\n\n".join([
         "# Multiway registration: qreg3d register_many vs Open3D's multiway tutorial (same run)\n\n"
@@ -221,11 +272,16 @@ def main(argv=None) -> int:
         "a shared 2-core machine (noisy).",
         markdown_table(["scene", "pipeline", "max rot err (deg)", "max trans err", "unregistered",
                         "correct edges kept", "wrong edges rejected", "s / edge (median)", "total s"], summary),
-        "## Per scan", markdown_table(["scene", "scan", "qreg3d rot (deg)", "qreg3d trans", "Open3D rot (deg)",
-                                      "Open3D trans"], per_scan),
+        "## Per scan\n\n\"ICP from GT\": the same graph with every edge's ICP started from the GT pose instead of "
+        "Q-REG's, i.e. the error of the data's own best alignment against the GT file (nonzero where GT is off).",
+        markdown_table(["scene", "scan", "qreg3d rot (deg)", "qreg3d trans", "Open3D rot (deg)", "Open3D trans",
+                        "ICP from GT rot (deg)", "ICP from GT trans"], per_scan),
         "## Optimiser alone: qreg3d's kept edges through scipy least_squares vs Open3D global_optimization",
         markdown_table(["scene", "kept edges", "scipy max rot (deg)", "scipy max trans", "scipy ms",
-                        "Open3D max rot (deg)", "Open3D max trans", "Open3D ms"], optimiser)])
+                        "Open3D max rot (deg)", "Open3D max trans", "Open3D ms"], optimiser),
+        "## ICP alone: ours (numpy, deterministic) vs Open3D registration_icp, same clouds, schedule and start",
+        markdown_table(["scene", "edge", "source points", "ours s", "Open3D s", "rot difference (deg)",
+                        "trans difference"], icp_rows)])
     print(text)
     Path(args.out).write_text(text + "\n")
     return 0

@@ -52,11 +52,13 @@ def room():
 
 
 def _replay(cache, wrong=()):
-    """A map_fn that returns the recorded edges, those in ``wrong`` with a wrong pose (still confident)."""
+    """A map_fn that returns the recorded edges, those in ``wrong`` with a wrong pose (still confident): edge
+    (i, j) moved by WRONG^(i + 1), so that no two wrong edges agree on a pose."""
     def run(fn, tasks):
         for t in tasks:
             e = cache[t[0], t[1]]
-            yield replace(e, transformation=e.transformation @ WRONG) if (e.i, e.j) in wrong else e
+            bad = np.linalg.matrix_power(WRONG, e.i + 1)
+            yield replace(e, transformation=e.transformation @ bad) if (e.i, e.j) in wrong else e
     return run
 
 
@@ -99,10 +101,9 @@ def test_every_edge_of_one_scan_wrong_leaves_it_unregistered(room):
 
 def test_a_scan_that_overlaps_nothing_is_unregistered(room):
     clouds, gt, cache, clean = room
-    other = render_scan(make_scene("objects", 3), _camera(0.0), np.random.default_rng(9), resolution=(160, 120),
-                        voxel_size=0.01)
-    res = register_many([clouds[0], clouds[1], other], VOXEL, pairs=[(0, 1), (0, 2), (1, 2)])
-    assert res.unregistered == [2] and "low confidence" in res.messages[2]
+    other = render_scan(make_scene("room", 5), _camera(0.0), np.random.default_rng(9), resolution=(160, 120))
+    res = register_many([clouds[0], clouds[1], other], VOXEL)
+    assert res.unregistered == [2] and "not connected" in res.messages[2]
     assert res.poses[1] is not None
 
 
@@ -197,3 +198,34 @@ def test_bunny_four_scans_within_1deg_1mm():
     assert res.unregistered == []
     rot, trans = _max_errors(res.poses, gt)
     assert rot < 1.0 and trans < 0.001, (rot, trans)
+
+
+def test_poses_file_round_trip_and_bad_lines(tmp_path):
+    from qreg3d.multiway import read_poses, write_poses
+
+    T = se3_exp([0.1, 0.2, 0.3, 1.0, 2.0, 3.0])
+    write_poses(tmp_path / "p.txt", ["a.ply", "b c.ply", "d.ply"], [np.eye(4), T, None])
+    back = read_poses(tmp_path / "p.txt")
+    assert [n for n, _ in back] == ["a.ply", "b c.ply", "d.ply"] and back[2][1] is None
+    np.testing.assert_array_equal(back[1][1], T)  # %.17g: bit for bit
+    (tmp_path / "bad.txt").write_text("0 a.ply\n1 2 3 4\n")
+    with pytest.raises(ValueError, match="line 1: scan 0 needs 4 rows"):
+        read_poses(tmp_path / "bad.txt")
+    (tmp_path / "bad2.txt").write_text("3 a.ply unregistered\n")
+    with pytest.raises(ValueError, match="expected '0 <scan path>'"):
+        read_poses(tmp_path / "bad2.txt")
+
+
+def test_view_merged_scans_serves_one_cloud_per_registered_scan(room):
+    pytest.importorskip("viser")
+    from qreg3d.viewer import scan_colours, serve_scans
+
+    res = room[3]
+    poses = list(res.poses[:3]) + [None]
+    server = serve_scans(room[0][:4], poses, block=False, port=0, verbose=False)
+    try:
+        assert server.get_port() > 0
+    finally:
+        server.stop()
+    c = scan_colours(4)
+    assert c.shape == (4, 3) and len({tuple(x) for x in c}) == 4

@@ -74,9 +74,8 @@ class RegistrationResult:
                 "timings": self.timings, "diagnostics": self.diagnostics}
 
 
-def register(source, target, correspondences, *, method: str = "qreg", scores=None,
-             inlier_threshold: float | None = None, k: int = 50, seed: int = 0, refine: str | None = None,
-             **options) -> RegistrationResult:
+def register(source, target, correspondences, *, method: str = "qreg", scores=None, inlier_threshold=None,
+             k: int = 50, seed: int = 0, refine: str | None = None, **options) -> RegistrationResult:
     """Rigid transform source -> target from putative correspondences.
 
     Args:
@@ -89,15 +88,13 @@ def register(source, target, correspondences, *, method: str = "qreg", scores=No
         inlier_threshold: inlier distance; default ``THRESHOLD_SPACINGS`` (5) x the larger median point
             spacing of the clouds.
         k: neighbours per local surface fit.  seed: seed of randomised steps (results are reproducible).
-        refine: None (the paper's pose), or "icp": then point-to-plane ICP on the clouds from it
-            (:func:`qreg3d.icp.refine_pose`; ``diagnostics["icp"]``); inliers are recounted under the refined pose.
+        refine: None (the paper's pose) or "icp": point-to-plane ICP from it (:func:`qreg3d.icp.refine_pose`).
         **options: estimator options (see ``qreg3d.estimators.ESTIMATORS[method].Options``).
     Returns:
         RegistrationResult.
     """
     start = time.perf_counter()
-    if refine not in (None, "icp"):
-        raise ValueError(f"refine must be None or 'icp', got {refine!r}")
+    _check_refine(refine)
     # 1. Check the input: the method and its options, the clouds, k, the matches, their scores, the threshold.
     estimator = get_estimator(method)
     opts = _options(estimator, method, options)
@@ -119,9 +116,8 @@ def register(source, target, correspondences, *, method: str = "qreg", scores=No
     # 4. Score it: inliers and their RMS residual under the pose, at the threshold.
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = est.R, est.t
-    if refine == "icp":  # 4b. the fine step; trust (step 5) stays that of the Q-REG pose, which it refines
-        est.diagnostics["icp"] = _refine_icp(source, target, T, threshold)
-        est.timings["icp"] = est.diagnostics["icp"].pop("seconds")
+    if refine == "icp":  # 4b. the fine step (T in place); trust (step 5) stays that of the Q-REG pose it refines
+        _refine_icp(est, source, target, T, threshold)
     r2 = squared_residuals(T[:3, :3], T[:3, 3], p, q)
     inliers = np.flatnonzero(r2 < threshold**2).astype(np.int64)
     # 5. Assess trust: a-contrario support test + margin over the best disagreeing hypothesis -> calibrated
@@ -145,15 +141,22 @@ def register(source, target, correspondences, *, method: str = "qreg", scores=No
         diagnostics=dict(est.diagnostics, trust=trust.to_dict()))
 
 
-def _refine_icp(source, target, T, threshold) -> dict:
-    """Refine T (4, 4, in place) by :func:`qreg3d.icp.refine_pose`; its fitness, RMSE, steps and seconds."""
+def _check_refine(refine) -> None:
+    if refine not in (None, "icp"):
+        raise ValueError(f"refine must be None or 'icp', got {refine!r}")
+
+
+def _refine_icp(est, source, target, T, threshold) -> None:
+    """Refine T (4, 4, in place) by :func:`qreg3d.icp.refine_pose`; its fitness, RMSE and steps go to
+    ``est.diagnostics["icp"]``, its time to ``est.timings["icp"]``; inliers are then counted under the new T."""
     from .icp import refine_pose
 
     t0 = time.perf_counter()
     out = refine_pose(source, target, T, threshold)
     T[:] = out.transformation
-    return {"fitness": out.fitness, "inlier_rmse": out.inlier_rmse, "num_iterations": out.num_iterations,
-            "seconds": time.perf_counter() - t0}
+    est.diagnostics["icp"] = {"fitness": out.fitness, "inlier_rmse": out.inlier_rmse,
+                              "num_iterations": out.num_iterations}
+    est.timings["icp"] = time.perf_counter() - t0
 
 
 def _options(estimator, method: str, options: dict):

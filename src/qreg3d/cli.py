@@ -323,6 +323,7 @@ EXAMPLES["view"] = f"""examples:
   qreg3d view s.ply t.ply -c matches.npy                 # register with qreg, then serve http://127.0.0.1:8080
   qreg3d view s.ply t.ply --voxel-size 0.05 --method ransac-50k --port 8090   # FPFH matches (Open3D)
   qreg3d view s.ply t.ply --transformation T.txt [-c matches.npy]            # show a given pose
+  qreg3d view --poses poses.txt          # the scans of a register-many poses file, merged, one colour per scan
 
 On a remote machine: ssh -L 8080:localhost:8080 HOST, then open http://localhost:8080 here.
 Clouds are subsampled to {VIEW_MAX_POINTS} points each for the browser (docs/viewer.md).  Ctrl-C stops the server."""
@@ -333,6 +334,10 @@ def _view(args) -> int:
     from .viewer import _viser, prepare, serve
 
     _viser()  # a missing extra fails before any work
+    if args.poses is not None:
+        return _view_scans(args)
+    if args.source is None or args.target is None:
+        raise ValueError("give SOURCE and TARGET, or --poses POSES (a register-many poses file)")
     if args.correspondences is not None and args.voxel_size is not None:
         raise ValueError("--correspondences/-c and --voxel-size: give one (matches from a file, or FPFH matches "
                          "computed from the clouds)")
@@ -345,10 +350,26 @@ def _view(args) -> int:
     return 0
 
 
+def _view_scans(args) -> int:
+    """qreg3d view --poses: the scans a register-many poses file names, moved by their poses, one colour each."""
+    from .data.io import read_points
+    from .multiway import read_poses
+    from .viewer import serve_scans
+
+    if args.source is not None or args.target is not None:
+        raise ValueError("--poses: the scans come from the poses file; give no SOURCE/TARGET")
+    scans = read_poses(args.poses)
+    serve_scans([read_points(p) for p, _ in scans], [T for _, T in scans], [p for p, _ in scans],
+                host=args.host, port=args.port, block=True)
+    return 0
+
+
 def _add_view(command, method_help) -> None:
     v = command("view", "register SOURCE to TARGET (or take a pose) and show it in the browser (needs viser)")
-    v.add_argument("source", help=".ply .pcd .npy .npz .xyz .txt .bin (KITTI) .pth")
-    v.add_argument("target")
+    v.add_argument("source", nargs="?", help=".ply .pcd .npy .npz .xyz .txt .bin (KITTI) .pth")
+    v.add_argument("target", nargs="?")
+    v.add_argument("--poses", type=_existing_file, default=None, help="instead of SOURCE TARGET: a register-many "
+                   "poses file; shows its scans merged, coloured per scan")
     v.add_argument("--correspondences", "-c", help=".npy/.npz/.txt: (K, 2) indices or (K, 6) coordinates")
     v.add_argument("--voxel-size", type=POSITIVE, help="instead of -c: FPFH matches at this voxel size (Open3D)")
     v.add_argument("--method", "-m", type=_method, default="qreg", help=method_help)
@@ -363,6 +384,17 @@ def _add_view(command, method_help) -> None:
 
 
 # ---- qreg3d register-many (multiway.register_many) -------------------------------------------------------
+EXAMPLES["register-many"] = """examples:
+  qreg3d register-many bun000.ply bun045.ply bun090.ply bun180.ply --voxel-size 0.003 -o poses.txt \\
+         --merged bunny.ply
+  qreg3d register-many scans/*.bin --voxel-size 0.3 --pairs sequential --workers 2 -o poses.txt
+  qreg3d register-many frags/*.ply --voxel-size 0.05 --executor dask --scheduler tcp://HOST:8786 -o poses.txt
+  qreg3d view --poses poses.txt                    # the merged model, one colour per scan
+
+Edges: Q-REG on each candidate pair, refined by ICP, kept when reliable and consistent over cycles
+(docs/multiway.md).  A scan no kept edge reaches is written 'unregistered'."""
+
+
 def _edge_map(args):
     """``map_fn`` of register_many for --workers / --executor, printing one progress line per edge (stderr)."""
     from concurrent.futures import ProcessPoolExecutor
@@ -397,23 +429,18 @@ def _progress(edges, total):
 
 def _register_many(args) -> int:
     from .data.io import read_points, write_points
-    from .multiway import register_many
+    from .multiway import register_many, write_poses
 
     if args.scheduler is not None and args.executor != "dask":
         raise ValueError("--scheduler: only with --executor dask")
     clouds = [read_points(p) for p in args.scans]
     res = register_many(clouds, args.voxel_size, pairs=args.pairs, reference=args.reference,
                         map_fn=_edge_map(args))
-    lines = [f"# pose of each scan in the frame of scan {args.reference} ({args.scans[args.reference]}): "
-             "'index path', then 4 rows, or 'index path unregistered'"]
-    for k, (path, T) in enumerate(zip(args.scans, res.poses)):
-        lines.append(f"{k} {path}" + (" unregistered" if T is None else ""))
-        lines += [] if T is None else [" ".join(f"{v:.17g}" for v in row) for row in T]
-    text = "\n".join(lines) + "\n"
     if args.output:
-        Path(args.output).write_text(text)
+        write_poses(args.output, args.scans, res.poses, args.reference)
     else:
-        sys.stdout.write(text)
+        for k, (path, T) in enumerate(zip(args.scans, res.poses)):
+            print(f"{k} {path}" + (" unregistered" if T is None else "\n" + np.array2string(T, precision=6)))
     for k, why in res.messages.items():
         print(f"scan {k} unregistered: {why}", file=sys.stderr)
     if args.merged:

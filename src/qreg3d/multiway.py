@@ -21,7 +21,7 @@ from .icp import icp, point_normals
 from .preprocess import voxel_downsample
 
 __all__ = ["CYCLE_ROTATION_DEG", "CYCLE_VOXELS", "MIN_FITNESS", "Edge", "MultiwayResult", "candidate_pairs",
-           "register_many"]
+           "read_poses", "register_many", "write_poses"]
 
 CYCLE_ROTATION_DEG = 2.0  # a triangle of edges closes when its composed motion is under 2 deg ...
 CYCLE_VOXELS = 1.0  # ... and 1 feature voxel (correct ICP-refined edges close to < 0.3 deg, < 0.2 voxel)
@@ -312,3 +312,43 @@ def register_many(clouds,
     timings = {"edges": t_graph - t_edges, "graph": time.perf_counter() - t_graph,
                "total": time.perf_counter() - start}
     return MultiwayResult(poses, edges, int(reference), clouds, messages, timings)
+
+
+def write_poses(path, scans, poses, reference: int = 0) -> None:
+    """Write ``register-many``'s poses file: a comment line, then per scan ``index path`` and 4 rows of its
+    (4, 4) pose (scan -> frame of scan ``reference``), or ``index path unregistered``.  Paths must hold no
+    newline."""
+    lines = [f"# pose of each scan in the frame of scan {reference}: 'index path', then 4 rows; "
+             "or 'index path unregistered'"]
+    for k, (name, T) in enumerate(zip(scans, poses)):
+        lines.append(f"{k} {name}" + (" unregistered" if T is None else ""))
+        lines += [] if T is None else [" ".join(f"{v:.17g}" for v in row) for row in T]
+    with open(path, "w") as f:
+        f.write("\n".join(lines) + "\n")
+
+
+def read_poses(path) -> list[tuple[str, np.ndarray | None]]:
+    """Read a :func:`write_poses` file: [(scan path, (4, 4) pose or None)]; ValueError naming the bad line."""
+    with open(path) as f:
+        rows = [(n, ln.rstrip("\n")) for n, ln in enumerate(f, 1) if ln.strip() and not ln.startswith("#")]
+    out, k = [], 0
+    while k < len(rows):
+        n, head = rows[k]
+        index, _, name = head.partition(" ")
+        if not index.isdigit() or int(index) != len(out) or not name:
+            raise ValueError(f"{path}: line {n}: expected '{len(out)} <scan path>'")
+        if name.endswith(" unregistered"):
+            out.append((name[:-len(" unregistered")], None))
+            k += 1
+            continue
+        try:
+            T = np.array([[float(v) for v in rows[k + r][1].split()] for r in range(1, 5)])
+        except (ValueError, IndexError):
+            raise ValueError(f"{path}: line {n}: scan {index} needs 4 rows of 4 numbers after it") from None
+        if T.shape != (4, 4) or not np.isfinite(T).all():
+            raise ValueError(f"{path}: line {n}: scan {index}'s pose is not a finite 4x4 matrix")
+        out.append((name, T))
+        k += 5
+    if not out:
+        raise ValueError(f"{path}: no scan in the poses file")
+    return out

@@ -206,4 +206,46 @@ def serve(result, source, target, correspondences=None, *, host: str = "127.0.0.
             server.stop()
     return server
 
-__all__ = ["COLOURS", "MAX_LINES", "MAX_POINTS", "prepare", "serve", "summary_markdown"]
+def scan_colours(n: int) -> np.ndarray:
+    """(n, 3) uint8 distinct colours, one per scan (evenly spaced hues)."""
+    import colorsys
+
+    return np.array([[round(255 * c) for c in colorsys.hsv_to_rgb(k / max(n, 1), 0.8, 0.95)] for k in range(n)],
+                    dtype=np.uint8)
+
+
+def serve_scans(clouds, poses, names=None, *, host: str = "127.0.0.1", port: int = 8080, block: bool = True,
+                max_points: int = MAX_POINTS, verbose: bool = True):
+    """Serve a merged model coloured per scan (``qreg3d view --poses``); returns the ``viser.ViserServer``.
+
+    clouds: list of (N_k, 3) scans, each in its own frame.  poses: list of (4, 4) scan -> common frame, or None
+    (an unregistered scan: not shown).  names: optional labels of the scans (default: their indices).
+    """
+    viser = _viser()
+    names = [str(k) for k in range(len(clouds))] if names is None else list(names)
+    colours, shown = scan_colours(len(clouds)), []
+    server = viser.ViserServer(host=host, port=port, label="qreg3d view", verbose=verbose)
+    for k, (cloud, T) in enumerate(zip(clouds, poses)):
+        if T is not None:
+            pts = transform_points(np.asarray(T, np.float64), _subsample(as_points(cloud, f"clouds[{k}]"), max_points))
+            size = 0.9 * max(median_spacing(pts), 1e-6)
+            shown.append((k, server.scene.add_point_cloud(f"/scan_{k}", pts.astype(np.float32), tuple(colours[k]),
+                                                          point_size=size, point_shading="flat")))
+    missing = [names[k] for k, T in enumerate(poses) if T is None]
+    server.gui.add_markdown(f"{len(shown)} of {len(clouds)} scans registered"
+                            + (f"; unregistered: {', '.join(missing)}" if missing else ""))
+    for k, handle in shown:
+        box = server.gui.add_checkbox(names[k], True)
+        box.on_update(lambda _, h=handle, b=box: setattr(h, "visible", b.value))
+    if block:
+        print(f"serving on http://{host}:{server.get_port()} (Ctrl-C to stop)", flush=True)
+        try:
+            while True:
+                time.sleep(1.0)
+        except KeyboardInterrupt:
+            server.stop()
+    return server
+
+
+__all__ = ["COLOURS", "MAX_LINES", "MAX_POINTS", "prepare", "scan_colours", "serve", "serve_scans",
+           "summary_markdown"]
