@@ -8,7 +8,8 @@ one run.  Prints markdown tables and writes benchmarks/results_multiway.md.
 Scenes (shared/data; GT conventions in its README.md): the 4 Stanford bunny scans (voxel 3 mm), the 7 distinct
 redkitchen fragments (5 cm; poses from gt.log T_0k, fragment 21 via T_05 T_5,21), KITTI seq 00 scans 0, 1, 3
 (0.3 m; the seq00_scans poses).  Errors: of every scan's absolute pose (scan -> frame of scan 0) against GT.
-An edge is "correct" when its pose is within 2 deg and 1 voxel of GT (the cycle tolerances of register_many).
+An edge is "correct" when its pose is within 2 deg and 1 voxel (the cycle tolerances of register_many) of the
+edge that ICP reaches from GT (the data's own best alignment; GT itself where ICP finds no overlap).
 Timings are wall-clock on whatever machine runs it (shared 2-core machines are noisy; compare within a run).
 """
 from __future__ import annotations
@@ -76,8 +77,10 @@ def _pose_errors(poses, gt):
     return out
 
 
-def _edge_correct(T, i, j, gt, voxel) -> bool:
-    G = np.linalg.inv(gt[i]) @ gt[j]  # j -> i
+def _edge_correct(T, i, j, reference, voxel) -> bool:
+    """Within the cycle tolerances of ``reference[i, j]`` (j -> i): the ICP-from-GT edge, GT where that found
+    no overlap (3DMatch's gt.log is itself up to 2 deg off the data's best alignment: the per-scan table)."""
+    G = reference[i, j]
     return bool(rotation_error_deg(T[:3, :3], G[:3, :3]) < CYCLE_ROTATION_DEG
                 and np.linalg.norm(T[:3, 3] - G[:3, 3]) < CYCLE_VOXELS * voxel)
 
@@ -205,16 +208,16 @@ def _fmt(x, scale=1.0, digits=2):
     return "-" if not np.isfinite(x) else f"{x * scale:.{digits}f}"
 
 
-def _edge_shares(edges, gt, voxel):
+def _edge_shares(edges, reference, voxel):
     """(correct kept / correct, wrong rejected / wrong) as "a/b" strings; edges: [(i, j, T, kept)]."""
-    ok = [(kept, _edge_correct(T, i, j, gt, voxel)) for i, j, T, kept in edges]
+    ok = [(kept, _edge_correct(T, i, j, reference, voxel)) for i, j, T, kept in edges]
     right, wrong = [k for k, c in ok if c], [k for k, c in ok if not c]
     return f"{sum(right)}/{len(right)}", f"{len(wrong) - sum(wrong)}/{len(wrong)}"
 
 
-def _row(scene, method, errors, edges, gt, voxel, edge_seconds, total, unit):
+def _row(scene, method, errors, edges, reference, voxel, edge_seconds, total, unit):
     rot, trans = np.array([e[0] for e in errors]), np.array([e[1] for e in errors])
-    kept, rejected = _edge_shares(edges, gt, voxel)
+    kept, rejected = _edge_shares(edges, reference, voxel)
     missing = int(np.isnan(rot).sum())
     return [scene, method, _fmt(np.nanmax(rot)), _fmt(np.nanmax(trans), *unit), missing, kept, rejected,
             _fmt(float(np.median(edge_seconds))), _fmt(total)]
@@ -233,20 +236,23 @@ def run_scene(scene: str):
     o3d_poses, o3d_edges, o3d_seconds, _ = open3d_multiway(clouds, voxel)
     t_o3d = time.perf_counter() - start
     err_o3d = _pose_errors(o3d_poses, gt)
-    err_ref = _pose_errors(register_many(clouds, voxel, map_fn=gt_icp_map(gt)).poses, gt)
+    ref = register_many(clouds, voxel, map_fn=gt_icp_map(gt))
+    err_ref = _pose_errors(ref.poses, gt)
+    reference = {(e.i, e.j): e.transformation if e.kept else np.linalg.inv(gt[e.i]) @ gt[e.j] for e in ref.edges}
     summary = [_row(scene, "qreg3d register_many", err_ours,
-                    [(e.i, e.j, e.transformation, e.kept) for e in ours.edges], gt, voxel,
+                    [(e.i, e.j, e.transformation, e.kept) for e in ours.edges], reference, voxel,
                     [e.seconds for e in ours.edges], t_ours, unit),
                _row(scene, "Open3D multiway tutorial", err_o3d,
-                    [(i, j, T, True) for (i, j), T in o3d_edges.items()], gt, voxel, o3d_seconds, t_o3d, unit)]
+                    [(i, j, T, True) for (i, j), T in o3d_edges.items()], reference, voxel, o3d_seconds, t_o3d,
+                    unit)]
     per_scan = [[scene, name, _fmt(a[0]), _fmt(a[1], *unit), _fmt(b[0]), _fmt(b[1], *unit), _fmt(c[0]),
                  _fmt(c[1], *unit)] for name, a, b, c in zip(names, err_ours, err_o3d, err_ref)]
     go_poses, t_go = open3d_on_our_edges(ours, voxel)
     err_go = _pose_errors(go_poses, gt)
     worst = [(np.nanmax([e[0] for e in err]), np.nanmax([e[1] for e in err])) for err in (err_ours, err_go)]
     optimiser = [scene, len(ours.kept_edges), _fmt(worst[0][0]), _fmt(worst[0][1], *unit),
-                 f"{ours.timings['graph'] * 1000:.0f}", _fmt(worst[1][0]), _fmt(worst[1][1], *unit),
-                 f"{t_go * 1000:.0f}"]
+                 f"{ours.timings['graph'] * 1000:.1f}", _fmt(worst[1][0]), _fmt(worst[1][1], *unit),
+                 f"{t_go * 1000:.1f}"]
     icp_rows = [[scene, *r] for r in icp_side_by_side(clouds, gt, [(e.i, e.j) for e in ours.kept_edges][:3], voxel)]
     return summary, per_scan, optimiser, icp_rows
 
@@ -268,7 +274,8 @@ def main(argv=None) -> int:
         "# Multiway registration: qreg3d register_many vs Open3D's multiway tutorial (same run)\n\n"
         "Command: `python benchmarks/multiway.py`.  Errors of each scan's absolute pose (scan -> frame of scan 0) "
         "against GT; translation in mm (bunny) or cm.  Edges: every pair; an edge is correct within 2 deg and 1 "
-        "voxel of GT.  Open3D's edges all enter its graph (its line process weighs them).  Seconds: wall clock on "
+        "voxel of the ICP-from-GT edge (GT where that finds no overlap).  Open3D's edges all enter its graph (its "
+        "line process weighs them).  Seconds: wall clock on "
         "a shared 2-core machine (noisy).",
         markdown_table(["scene", "pipeline", "max rot err (deg)", "max trans err", "unregistered",
                         "correct edges kept", "wrong edges rejected", "s / edge (median)", "total s"], summary),
@@ -281,7 +288,7 @@ def main(argv=None) -> int:
                         "Open3D max rot (deg)", "Open3D max trans", "Open3D ms"], optimiser),
         "## ICP alone: ours (numpy, deterministic) vs Open3D registration_icp, same clouds, schedule and start",
         markdown_table(["scene", "edge", "source points", "ours s", "Open3D s", "rot difference (deg)",
-                        "trans difference"], icp_rows)])
+                        "trans difference (scene units)"], icp_rows)])
     print(text)
     Path(args.out).write_text(text + "\n")
     return 0

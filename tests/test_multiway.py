@@ -229,3 +229,13 @@ def test_view_merged_scans_serves_one_cloud_per_registered_scan(room):
         server.stop()
     c = scan_colours(4)
     assert c.shape == (4, 3) and len({tuple(x) for x in c}) == 4
+
+
+def test_process_pool_gives_the_same_poses(room):
+    from concurrent.futures import ProcessPoolExecutor
+
+    clouds = room[0][:3]
+    here = register_many(clouds, VOXEL, pairs=[(0, 1), (1, 2)])
+    with ProcessPoolExecutor(2) as pool:
+        there = register_many(clouds, VOXEL, pairs=[(0, 1), (1, 2)], map_fn=pool.map)
+    assert np.stack(here.poses).tobytes() == np.stack(there.poses).tobytes()

@@ -229,8 +229,14 @@ def _optimise(poses: list, edges: list[Edge], reference: int) -> list:
             out.append(W @ np.concatenate([Rotation.from_matrix(E[:3, :3]).as_rotvec(), E[:3, 3]]))
         return np.concatenate(out)
 
+    # each edge's 6 residuals depend on its two poses only: the sparsity makes finite differences cost a few
+    # residual evaluations per step instead of one per parameter (hundreds of scans)
+    sparsity = np.zeros((6 * len(used), 6 * len(free)), dtype=bool)
+    for n, e in enumerate(used):
+        for k in {e.i, e.j} & col.keys():
+            sparsity[6 * n:6 * n + 6, col[k]:col[k] + 6] = True
     sol = least_squares(residuals, np.zeros(6 * len(free)), method="trf", x_scale="jac", xtol=1e-12,
-                        ftol=1e-12, gtol=1e-12, max_nfev=200)
+                        ftol=1e-12, gtol=1e-12, max_nfev=200, jac_sparsity=sparsity)
     return [pose(sol.x, k) if p is not None else None for k, p in enumerate(poses)]
 
 
