@@ -411,7 +411,8 @@ def _edge_map(args):
             with (LocalCluster(n_workers=args.workers, threads_per_worker=1, dashboard_address=None)
                   if args.scheduler is None else nullcontext()) as cluster, \
                     Client(args.scheduler or cluster) as client:
-                yield from _progress(client.gather(client.map(fn, tasks, pure=False)), len(tasks))
+                futures = client.map(fn, tasks, pure=False)
+                yield from _progress((f.result() for f in futures), len(tasks))  # in order, as they finish
         elif args.workers > 1:
             with ProcessPoolExecutor(args.workers) as pool:
                 yield from _progress(pool.map(fn, tasks), len(tasks))

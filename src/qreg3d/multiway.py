@@ -15,7 +15,7 @@ from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 from .api import register_clouds
-from .checks import as_points
+from .checks import POSITIVE, as_points
 from .geometry import rotation_angle_deg, transform_points
 from .icp import icp, point_normals
 from .preprocess import voxel_downsample
@@ -111,8 +111,7 @@ def candidate_pairs(n: int, pairs="all") -> list[tuple[int, int]]:
 
 
 def _check_clouds(clouds, voxel_size) -> list[np.ndarray]:
-    if not np.isfinite(voxel_size) or voxel_size <= 0:
-        raise ValueError(f"voxel_size must be a positive finite number, got {voxel_size!r}")
+    POSITIVE.check("voxel_size", voxel_size)
     clouds = [as_points(c, f"clouds[{i}]") for i, c in enumerate(clouds)]
     if len(clouds) < 2:
         raise ValueError(f"register_many needs at least 2 clouds, got {len(clouds)}")
@@ -299,7 +298,7 @@ def register_many(clouds,
     start = time.perf_counter()
     clouds = _check_clouds(list(clouds), voxel_size)
     n = len(clouds)
-    if not isinstance(reference, (int, np.integer)) or not 0 <= reference < n:
+    if isinstance(reference, bool) or not isinstance(reference, (int, np.integer)) or not 0 <= reference < n:
         raise ValueError(f"reference must be an index in [0, {n - 1}], got {reference!r}")
     fine = [voxel_downsample(c, voxel_size / 4) for c in clouds]
     normals = [point_normals(f) for f in fine]
