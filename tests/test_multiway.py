@@ -239,3 +239,13 @@ def test_process_pool_gives_the_same_poses(room):
     with ProcessPoolExecutor(2) as pool:
         there = register_many(clouds, VOXEL, pairs=[(0, 1), (1, 2)], map_fn=pool.map)
     assert np.stack(here.poses).tobytes() == np.stack(there.poses).tobytes()
+
+
+def test_sequential_adds_loop_closures_near_the_first_solution(room):
+    clouds, gt, cache, clean = room
+    res = register_many(clouds, VOXEL, pairs="sequential", map_fn=_replay(cache))
+    loops = {(e.i, e.j) for e in res.edges} - {(i, j) for i in range(5) for j in (i + 1, i + 2)}
+    assert loops and loops <= {(0, 3), (0, 4), (1, 4)}
+    assert any(e.kept for e in res.edges if (e.i, e.j) in loops)
+    rot, trans = _max_errors(res.poses, gt)
+    assert rot < 0.5 and trans < 0.02

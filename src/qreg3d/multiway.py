@@ -21,12 +21,13 @@ from .icp import icp, point_normals
 from .preprocess import voxel_downsample
 
 __all__ = ["CYCLE_ROTATION_DEG", "CYCLE_VOXELS", "MIN_FITNESS", "Edge", "MultiwayResult", "candidate_pairs",
-           "read_poses", "register_many", "write_poses"]
+           "loop_candidates", "read_poses", "register_many", "write_poses"]
 
 CYCLE_ROTATION_DEG = 2.0  # a triangle of edges closes when its composed motion is under 2 deg ...
 CYCLE_VOXELS = 1.0  # ... and 1 feature voxel (correct ICP-refined edges close to < 0.3 deg, < 0.2 voxel)
 MIN_FITNESS = 0.05  # ICP inlier share below which a confident pose still cannot be refined: the edge is dropped
 ICP_SCHEDULE = (1.0, 0.5, 0.25)  # ICP cut-offs in feature voxels, coarse to fine
+LOOP_CANDIDATES = 2  # pairs="sequential": loop-closure candidates tried per scan
 MIN_POINTS = 100  # a cloud with fewer points (after the fine voxel) cannot give features and a surface
 
 
@@ -92,7 +93,8 @@ class MultiwayResult:
 
 def candidate_pairs(n: int, pairs="all") -> list[tuple[int, int]]:
     """Candidate edges (i, j), i < j, of ``n`` clouds: "all" (every pair), "sequential" (neighbours and
-    second neighbours: each triangle (i, i+1, i+2) is a cycle to check), or a list of index pairs."""
+    second neighbours: each triangle (i, i+1, i+2) is a cycle to check; :func:`register_many` then adds
+    :func:`loop_candidates`), or a list of index pairs."""
     if isinstance(pairs, str):
         if pairs == "all":
             return list(itertools.combinations(range(n), 2))
@@ -203,10 +205,11 @@ def _spanning_poses(n: int, edges: list[Edge], reference: int) -> list:
 
 def _optimise(poses: list, edges: list[Edge], reference: int) -> list:
     """Least squares on SE(3): each free pose is ``exp(x) P0`` (x: rotation vector, translation), each kept edge
-    a residual ``L^T log(P_i^-1 P_j T_ij^-1)`` with ``L L^T`` its information scaled to unit trace per point."""
+    a residual ``L^T log(P_i^-1 P_j T_ij^-1)`` (frame i, like the information) with ``L L^T`` the edge's
+    information divided by its inlier count (every trusted edge weighs alike; rotation by its spread)."""
     free = [k for k, p in enumerate(poses) if p is not None and k != reference]
     col = {k: 6 * n for n, k in enumerate(free)}
-    used = [e for e in edges if e.kept and poses[e.i] is not None]
+    used = [e for e in edges if e.kept and poses[e.i] is not None and poses[e.j] is not None]
     if not free or not used:
         return poses
     weights = []
@@ -241,6 +244,24 @@ def _optimise(poses: list, edges: list[Edge], reference: int) -> list:
 
 def _map(map_fn, tasks):
     return list(map(_edge_task, tasks)) if map_fn is None else list(map_fn(_edge_task, tasks))
+
+
+def loop_candidates(poses, clouds, done, per_scan: int = LOOP_CANDIDATES) -> list[tuple[int, int]]:
+    """Loop-closure candidates of ``pairs="sequential"``: for each placed cloud i, the ``per_scan`` nearest placed
+    clouds j > i + 2 (not in ``done``) whose centroids, under ``poses``, are closer than the sum of the two clouds'
+    median radii (distance of a point from its centroid): the regions they see may overlap."""
+    placed = [k for k, P in enumerate(poses) if P is not None]
+    centre, radius = {}, {}
+    for k in placed:
+        pts = transform_points(poses[k], clouds[k])
+        centre[k] = pts.mean(axis=0)
+        radius[k] = float(np.median(np.linalg.norm(pts - centre[k], axis=1)))
+    out = set()
+    for i in placed:
+        near = sorted((float(np.linalg.norm(centre[i] - centre[j])), j) for j in placed
+                      if j > i + 2 and (i, j) not in done)
+        out |= {(i, j) for d, j in near[:per_scan] if d < radius[i] + radius[j]}
+    return sorted(out)
 
 
 def _edge_residual(poses, e: Edge) -> tuple[float, float]:
@@ -280,7 +301,8 @@ def register_many(clouds,
     Args:
         clouds: sequence of (N_i, 3) raw scans (numpy, torch or open3d), at least 2, no two the same.
         voxel_size: feature voxel of :func:`~qreg3d.register_clouds` (> 0); ICP runs on the clouds at a quarter.
-        pairs: candidate edges: "all" (up to a few dozen scans), "sequential" (i -> i+1, i+2), or (i, j) pairs.
+        pairs: candidate edges: "all" (up to a few dozen scans), "sequential" (i -> i+1, i+2, then loop closures
+            near the first solution: :func:`loop_candidates`), or a list of (i, j) pairs.
         reference: the cloud whose frame the poses are in.
         map_fn: optional ``map``-like ``(function, tasks) -> results in task order`` running the edges (a process
             pool's ``map``, a Dask client's ...); default: the built-in ``map``, in this process.
@@ -302,10 +324,14 @@ def register_many(clouds,
         raise ValueError(f"reference must be an index in [0, {n - 1}], got {reference!r}")
     fine = [voxel_downsample(c, voxel_size / 4) for c in clouds]
     normals = [point_normals(f) for f in fine]
-    tasks = [(i, j, clouds[j], clouds[i], fine[j], fine[i], normals[i], voxel_size, options)
-             for i, j in candidate_pairs(n, pairs)]
+    def task(i, j):
+        return i, j, clouds[j], clouds[i], fine[j], fine[i], normals[i], voxel_size, options
+
     t_edges = time.perf_counter()
-    edges = _cycle_check(_map(map_fn, tasks), voxel_size, reference)
+    edges = _cycle_check(_map(map_fn, [task(i, j) for i, j in candidate_pairs(n, pairs)]), voxel_size, reference)
+    if isinstance(pairs, str) and pairs == "sequential":  # loop closures near the first solution, then all again
+        loops = loop_candidates(_solve(n, edges, reference, voxel_size)[0], fine, {(e.i, e.j) for e in edges})
+        edges = _cycle_check(edges + _map(map_fn, [task(i, j) for i, j in loops]), voxel_size, reference)
     t_graph = time.perf_counter()
     poses, edges = _solve(n, edges, reference, voxel_size)
     messages = {}
