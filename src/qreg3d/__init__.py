@@ -1,7 +1,8 @@
 """qreg3d: robust 3D point cloud registration from single quadric correspondences (Q-REG).
 
 The public face: :func:`register` (correspondences -> pose), :func:`register_clouds` (raw scans -> pose),
-:func:`read_points` (a point cloud file -> (N, 3) float64), :class:`RegistrationResult`, :func:`methods`.
+:func:`register_many` (many scans -> one frame), :func:`read_points` (a point cloud file -> (N, 3) float64),
+:class:`RegistrationResult`, :func:`methods`.
 
 Example::
 
@@ -22,9 +23,11 @@ import importlib
 from .api import RegistrationResult, register, register_clouds
 from .data.io import read_points
 from .estimators import methods
+from .multiway import register_many
 
 from ._version import __version__
-__all__ = ["RegistrationResult", "read_points", "register", "register_clouds", "methods", "__version__"]
+__all__ = ["RegistrationResult", "read_points", "register", "register_clouds", "register_many", "methods",
+           "__version__"]
 
 # Old module paths kept importable for one release (the package moved into core/, frontend/ and lab/).
 _MOVED = {"features": "qreg3d.features", "bench": "qreg3d.bench", "train": "qreg3d.train"}

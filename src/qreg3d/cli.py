@@ -14,6 +14,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 
 from . import api
 from .checks import NEIGHBOURS, NON_NEGATIVE_INT, NUM_CORRESPONDENCES, POSITIVE, POSITIVE_INT, RATIO
@@ -336,6 +337,7 @@ EXAMPLES["view"] = f"""examples:
   qreg3d view s.ply t.ply -c matches.npy                 # register with qreg, then serve http://127.0.0.1:8080
   qreg3d view s.ply t.ply --voxel-size 0.05 --method ransac-50k --port 8090   # FPFH matches (Open3D)
   qreg3d view s.ply t.ply --transformation T.txt [-c matches.npy]            # show a given pose
+  qreg3d view --poses poses.txt          # the scans of a register-many poses file, merged, one colour per scan
 
 On a remote machine: ssh -L 8080:localhost:8080 HOST, then open http://localhost:8080 here.
 Clouds are subsampled to {VIEW_MAX_POINTS} points each for the browser (docs/viewer.md).  Ctrl-C stops the server."""
@@ -347,6 +349,10 @@ def _view(args) -> int:
 
     _viser()  # a missing extra or a bad address fails before any work
     check_address(args.host, args.port, args.allow_remote)
+    if args.poses is not None:
+        return _view_scans(args)
+    if args.source is None or args.target is None:
+        raise ValueError("give SOURCE and TARGET, or --poses POSES (a register-many poses file)")
     if args.correspondences is not None and args.voxel_size is not None:
         raise ValueError("--correspondences/-c and --voxel-size: give one (matches from a file, or FPFH matches "
                          "computed from the clouds)")
@@ -372,10 +378,26 @@ def _add_address(parser, prefix: str) -> None:
                         "0.0.0.0: anyone who can reach that address sees the clouds")
 
 
+def _view_scans(args) -> int:
+    """qreg3d view --poses: the scans a register-many poses file names, moved by their poses, one colour each."""
+    from .data.io import read_points
+    from .multiway import read_poses
+    from .viewer import serve_scans
+
+    if args.source is not None or args.target is not None:
+        raise ValueError("--poses: the scans come from the poses file; give no SOURCE/TARGET")
+    scans = read_poses(args.poses)
+    serve_scans([read_points(p) for p, _ in scans], [T for _, T in scans], [p for p, _ in scans],
+                host=args.host, port=args.port, block=True)
+    return 0
+
+
 def _add_view(command, method_help) -> None:
     v = command("view", "register SOURCE to TARGET (or take a pose) and show it in the browser (needs viser)")
-    v.add_argument("source", help=".ply .pcd .npy .npz .xyz .txt .bin (KITTI) .pth")
-    v.add_argument("target")
+    v.add_argument("source", nargs="?", help=".ply .pcd .npy .npz .xyz .txt .bin (KITTI) .pth")
+    v.add_argument("target", nargs="?")
+    v.add_argument("--poses", type=_existing_file, default=None, help="instead of SOURCE TARGET: a register-many "
+                   "poses file; shows its scans merged, coloured per scan")
     v.add_argument("--correspondences", "-c", help=".npy/.npz/.txt: (K, 2) indices or (K, 6) coordinates")
     v.add_argument("--voxel-size", type=POSITIVE, help="instead of -c: FPFH matches at this voxel size (Open3D)")
     v.add_argument("--method", "-m", type=_method, default="qreg", help=method_help)
@@ -384,6 +406,92 @@ def _add_view(command, method_help) -> None:
     _add_address(v, "")
     v.set_defaults(run=_view)
 # ---- end of qreg3d view ---------------------------------------------------------------------------------
+
+
+# ---- qreg3d register-many (multiway.register_many) -------------------------------------------------------
+EXAMPLES["register-many"] = """examples:
+  qreg3d register-many bun000.ply bun045.ply bun090.ply bun180.ply --voxel-size 0.003 -o poses.txt \\
+         --merged bunny.ply
+  qreg3d register-many scans/*.bin --voxel-size 0.3 --pairs sequential --workers 2 -o poses.txt
+  qreg3d register-many frags/*.ply --voxel-size 0.05 --executor dask --scheduler tcp://HOST:8786 -o poses.txt
+  qreg3d view --poses poses.txt                    # the merged model, one colour per scan
+
+Edges: Q-REG on each candidate pair, refined by ICP, kept when reliable and consistent over cycles
+(docs/multiway.md).  A scan no kept edge reaches is written 'unregistered'."""
+
+
+def _edge_map(args):
+    """``map_fn`` of register_many for --workers / --executor, printing one progress line per edge (stderr)."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    def run(fn, tasks):
+        if args.executor == "dask":
+            from .lab import executors
+
+            executors.check_executor(args.executor, args.scheduler, args.workers)
+            from distributed import Client, LocalCluster
+
+            from contextlib import nullcontext
+
+            with (LocalCluster(n_workers=args.workers, threads_per_worker=1, dashboard_address=None)
+                  if args.scheduler is None else nullcontext()) as cluster, \
+                    Client(args.scheduler or cluster) as client:
+                futures = client.map(fn, tasks, pure=False)
+                yield from _progress((f.result() for f in futures), len(tasks))  # in order, as they finish
+        elif args.workers > 1:
+            with ProcessPoolExecutor(args.workers) as pool:
+                yield from _progress(pool.map(fn, tasks), len(tasks))
+        else:
+            yield from _progress(map(fn, tasks), len(tasks))
+    return run
+
+
+def _progress(edges, total):
+    for n, e in enumerate(edges, 1):
+        state = "kept" if e.kept else f"rejected: {e.reason[:70]}"
+        print(f"edge {n}/{total} ({e.i}, {e.j}) {e.seconds:.1f} s {state}", file=sys.stderr, flush=True)
+        yield e
+
+
+def _register_many(args) -> int:
+    from .data.io import read_points, write_points
+    from .multiway import register_many, write_poses
+
+    if args.scheduler is not None and args.executor != "dask":
+        raise ValueError("--scheduler: only with --executor dask")
+    clouds = [read_points(p) for p in args.scans]
+    res = register_many(clouds, args.voxel_size, pairs=args.pairs, reference=args.reference,
+                        map_fn=_edge_map(args))
+    if args.output:
+        write_poses(args.output, args.scans, res.poses, args.reference)
+    else:
+        for k, (path, T) in enumerate(zip(args.scans, res.poses)):
+            print(f"{k} {path}" + (" unregistered" if T is None else "\n" + np.array2string(T, precision=6)))
+    for k, why in res.messages.items():
+        print(f"scan {k} unregistered: {why}", file=sys.stderr)
+    if args.merged:
+        write_points(args.merged, res.merged(args.merged_voxel or args.voxel_size / 4))
+    return 0
+
+
+def _add_register_many(command) -> None:
+    m = command("register-many", "register many scans into one frame: Q-REG edges + ICP, checked over cycles, "
+                "in a pose graph (needs Open3D for FPFH)")
+    m.add_argument("scans", nargs="+", help="two or more scans (.ply .pcd .npy .npz .xyz .txt .bin .pth)")
+    m.add_argument("--voxel-size", type=POSITIVE, required=True, help="feature voxel (ICP runs at a quarter)")
+    m.add_argument("--pairs", choices=["all", "sequential"], default="all", help="candidate edges: every pair "
+                   "(default) or i -> i+1, i+2 (long sequences)")
+    m.add_argument("--reference", type=NON_NEGATIVE_INT, default=0, help="index of the scan whose frame the poses "
+                   "are in (default: 0)")
+    m.add_argument("--output", "-o", type=_output_file, help="poses file (default: stdout); qreg3d view --poses "
+                   "shows it")
+    m.add_argument("--merged", type=_output_file, help="write the merged model here (.ply .pcd .npy ...)")
+    m.add_argument("--merged-voxel", type=POSITIVE, default=None, help="voxel of --merged (default: voxel/4)")
+    m.add_argument("--workers", type=POSITIVE_INT, default=1, help="edges in parallel processes (default: 1)")
+    m.add_argument("--executor", choices=["local", "dask"], default="local")
+    m.add_argument("--scheduler", default=None, help="with --executor dask: a scheduler address (tcp://...)")
+    m.set_defaults(run=_register_many)
+# ---- end of qreg3d register-many ---------------------------------------------------------------------------
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -463,6 +571,7 @@ def build_parser() -> argparse.ArgumentParser:
     m = command("methods", "list the registered estimators, one line each")
     m.set_defaults(run=_methods)
     _add_view(command, method_help)  # qreg3d view (block above build_parser)
+    _add_register_many(command)  # qreg3d register-many (block above build_parser)
     return ap
 
 
