@@ -83,7 +83,7 @@ def test_at_most_six_floors_of_units_and_no_unit_cycle():
 
 
 def test_the_library_never_imports_the_lab():
-    bad = sorted((n, d) for n, p in MODULES.items() if _unit(n) != "qreg3d.lab" and n not in SHIMS | APPS
+    bad = sorted((n, d) for n, p in MODULES.items() if _unit(n) not in {"qreg3d.lab"} | APPS and n not in SHIMS
                  for d in _imports(n, p) if _unit(d) == "qreg3d.lab")
     assert not bad, f"library modules importing the lab: {bad}"
 

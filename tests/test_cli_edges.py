@@ -23,7 +23,7 @@ def no_work(monkeypatch):
         raise AssertionError(f"{args.command} ran although its arguments are impossible")
 
     for name in ("_demo", "_register", "_bench", "_train"):
-        monkeypatch.setattr(cli, name, forbidden)
+        monkeypatch.setattr(cli.parser, name, forbidden)  # what build_parser binds each command to
 
 
 def one_line_error(capsys, *words):
@@ -148,7 +148,7 @@ def test_register_writes_into_an_existing_folder(tmp_path, capsys):
 # ----------------------------------------------------------------------------- methods the CLI cannot run
 def test_methods_needing_options_are_refused_up_front(no_work, capsys):
     assert required_options("lgr") == ("groups",)
-    assert "lgr" in methods() and "lgr" not in cli.cli_methods()
+    assert "lgr" in methods() and "lgr" not in qreg3d.estimators.cli_methods()
     for argv in (["register", "s", "t", "-c", "c", "-m", "lgr"], ["demo", "--method", "lgr"]):
         assert main(argv) == 2
         one_line_error(capsys, "'lgr' needs groups=", "from Python", "qreg")
@@ -275,7 +275,7 @@ def test_bench_options_are_the_config_fields(capsys):
     assert main(["bench", "--help"]) == 0
     out = capsys.readouterr().out
     for f in dataclasses.fields(BenchConfig):
-        flag = cli._flag(f)
+        flag = cli.commands._flag(f)
         assert flag in out, flag
         assert f.metadata["help"].split()[0] in out
     assert "--K" not in out and "3dmatch-all" in out  # hidden alias; the dataset list
@@ -283,8 +283,8 @@ def test_bench_options_are_the_config_fields(capsys):
 
 def test_hidden_aliases_reach_the_new_names(monkeypatch):
     seen = {}
-    monkeypatch.setattr(cli, "_register", lambda args: seen.update(k=args.neighbours) or 0)
-    monkeypatch.setattr(cli, "_demo", lambda args: seen.update(K=args.num_correspondences) or 0)
+    monkeypatch.setattr(cli.parser, "_register", lambda args: seen.update(k=args.neighbours) or 0)
+    monkeypatch.setattr(cli.parser, "_demo", lambda args: seen.update(K=args.num_correspondences) or 0)
     assert main(["register", "s", "t", "-c", "c", "--k", "12"]) == 0 and seen["k"] == 12
     assert main(["register", "s", "t", "-c", "c"]) == 0 and seen["k"] == 50
     assert main(["demo", "--K", "700"]) == 0 and seen["K"] == 700
