@@ -114,22 +114,11 @@ def register(source, target, correspondences, *, method: str = "qreg", scores=No
     """
     start = time.perf_counter()
     _check_refine(refine)
-    # 1. Check the input: the method and its options, the clouds, k, the matches, their scores, the threshold.
+    # 1-2. Check the input once and hold it, with the kd-trees built once, in one Problem.
     estimator = get_estimator(method)
     opts = _options(estimator, method, options)
-    source, target = as_points(source, "source"), as_points(target, "target")
-    k, seed = _neighbours(k, source, target), integer(seed, "seed")
-    p, q = correspondence_points(correspondences, source, target)
-    if len(p) < estimator.min_correspondences:
-        raise ValueError(f"method {method!r} needs at least {estimator.min_correspondences} correspondences, "
-                         f"got {len(p)}")
-    scores = check_scores(scores, len(p))
-    # sliding-midpoint trees: half the build time of the default balanced ones, the same exact queries (docs/speed.md)
-    trees = [cKDTree(x, balanced_tree=False, compact_nodes=False) for x in (source, target)]
-    threshold = _inlier_threshold(inlier_threshold, source, target, trees)
-    # 2. One Problem (keywords only) holds the checked input and the kd-trees built once.
-    problem = Problem(source=source, target=target, p=p, q=q, scores=scores, threshold=threshold,
-                      k=k, seed=seed, source_tree=trees[0], target_tree=trees[1])
+    problem = _problem(estimator, method, source, target, correspondences, scores, inlier_threshold, k, seed)
+    source, target, p, q, threshold = problem.source, problem.target, problem.p, problem.q, problem.threshold
     # 3. Estimate the pose with the chosen method.
     est = estimator.estimate(problem, opts)
     # 4. Score it: inliers and their RMS residual under the pose, at the threshold.
@@ -157,6 +146,23 @@ def register(source, target, correspondences, *, method: str = "qreg", scores=No
         diagnostics=dict(est.diagnostics, trust=verdict.evidence, uncertainty=unc.to_dict()),
         information=unc.information, covariance=unc.covariance, tolerance=verdict.evidence["tolerance"],
         correspondences=(p, q))
+
+
+def _problem(estimator, method, source, target, correspondences, scores, inlier_threshold, k, seed) -> Problem:
+    """The checked input of :func:`register` (the clouds, k, the matches, their scores, the threshold) as one
+    :class:`~qreg3d.estimators.Problem` (keywords only), with the kd-trees built once."""
+    source, target = as_points(source, "source"), as_points(target, "target")
+    k, seed = _neighbours(k, source, target), integer(seed, "seed")
+    p, q = correspondence_points(correspondences, source, target)
+    if len(p) < estimator.min_correspondences:
+        raise ValueError(f"method {method!r} needs at least {estimator.min_correspondences} correspondences, "
+                         f"got {len(p)}")
+    scores = check_scores(scores, len(p))
+    # sliding-midpoint trees: half the build time of the default balanced ones, the same exact queries (docs/speed.md)
+    trees = [cKDTree(x, balanced_tree=False, compact_nodes=False) for x in (source, target)]
+    threshold = _inlier_threshold(inlier_threshold, source, target, trees)
+    return Problem(source=source, target=target, p=p, q=q, scores=scores, threshold=threshold,
+                   k=k, seed=seed, source_tree=trees[0], target_tree=trees[1])
 
 
 def _check_refine(refine) -> None:

@@ -83,19 +83,7 @@ def _add_view(command, method_help) -> None:
 
 # ---- qreg3d register-many (multiway.register_many) -------------------------------------------------------
 
-def build_parser() -> argparse.ArgumentParser:
-    from ..lab.bench import BenchConfig, dataset_names
-
-    ap = _Parser(prog="qreg3d", description="Robust point cloud registration with Q-REG.")
-    ap.add_argument("--version", action="version", version=f"qreg3d {version()}")
-    sub = ap.add_subparsers(dest="command", required=True)
-
-    def command(name, help, **kw):
-        return sub.add_parser(name, help=help, description=help, epilog=EXAMPLES.get(name),
-                              formatter_class=argparse.RawDescriptionHelpFormatter, **kw)
-
-    method_help = f"estimator (default: qreg): {', '.join(cli_methods())}; see qreg3d methods"
-
+def _add_demo(command, method_help) -> None:
     d = command("demo", "register built-in synthetic scan pairs and print a table")
     d.add_argument("--pairs", type=POSITIVE_INT, default=3, help="number of scan pairs (default: 3)")
     d.add_argument("--kind", default="room", choices=["room", "objects"])
@@ -109,6 +97,8 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--out", type=_output_folder, default="qreg3d_demo", help="folder for the picture")
     d.set_defaults(run=_demo)
 
+
+def _add_register(command, method_help) -> None:
     r = command("register", "register SOURCE to TARGET from a correspondences file, or from the clouds alone")
     r.add_argument("source", help=".ply .pcd .npy .npz .xyz .txt .bin (KITTI) .pth")
     r.add_argument("target")
@@ -140,6 +130,10 @@ def build_parser() -> argparse.ArgumentParser:
                    "(after writing the pose) when it is not reliable, saying why (docs/trust.md)")
     r.set_defaults(run=_register)
 
+
+def _add_bench(command) -> None:
+    from ..lab.bench import BenchConfig, dataset_names
+
     b = command("bench", "benchmark estimators on a dataset: tables, per-stage times, per-pair JSON, CDF plots")
     b.epilog += "\n\ndatasets: " + ", ".join(dataset_names())
     add_config_options(b, BenchConfig)  # the options are BenchConfig's fields (help, bounds: its metadata)
@@ -149,6 +143,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_address(b, "with --view: ")
     b.set_defaults(run=_bench)
 
+
+def _add_train(command) -> None:
     t = command("train", "train the learned matcher (needs torch==2.13.0)")
     t.add_argument("--config", type=_existing_file, default=None, help="JSON config (default: built-in defaults)")
     t.add_argument("--seed", type=NON_NEGATIVE_INT, default=None, help="override the config's seed")
@@ -157,10 +153,25 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
     t.set_defaults(run=_train)
 
-    m = command("methods", "list the registered estimators, one line each")
-    m.set_defaults(run=_methods)
-    _add_view(command, method_help)  # qreg3d view (block above build_parser)
-    _add_register_many(command)  # qreg3d register-many (block above build_parser)
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``qreg3d`` parser: one subcommand per job, each with its examples as the ``--help`` epilog."""
+    ap = _Parser(prog="qreg3d", description="Robust point cloud registration with Q-REG.")
+    ap.add_argument("--version", action="version", version=f"qreg3d {version()}")
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    def command(name, help, **kw):
+        return sub.add_parser(name, help=help, description=help, epilog=EXAMPLES.get(name),
+                              formatter_class=argparse.RawDescriptionHelpFormatter, **kw)
+
+    method_help = f"estimator (default: qreg): {', '.join(cli_methods())}; see qreg3d methods"
+    _add_demo(command, method_help)
+    _add_register(command, method_help)
+    _add_bench(command)
+    _add_train(command)
+    command("methods", "list the registered estimators, one line each").set_defaults(run=_methods)
+    _add_view(command, method_help)
+    _add_register_many(command)
     return ap
 
 
