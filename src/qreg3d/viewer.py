@@ -191,6 +191,80 @@ def prepare(source, target, *, correspondences=None, voxel_size=None, transforma
     return res, res.correspondences  # the matches the pose was fitted on, in the order res.inliers indexes
 
 
+def _pose_and_info(result, source, target, p, q, inlier_threshold):
+    """(T (4, 4), inlier indices, the panel's dict) of a RegistrationResult, or of a bare matrix whose inliers are
+    counted under it with ``inlier_threshold`` (default: the rule of :func:`qreg3d.register`)."""
+    if isinstance(result, np.ndarray) or isinstance(result, (list, tuple)):
+        T = np.asarray(result, dtype=np.float64)
+        if T.shape != (4, 4):
+            raise ValueError(f"result: expected a RegistrationResult or a (4, 4) matrix, got shape {T.shape}")
+        if inlier_threshold is None:
+            from .api import THRESHOLD_SPACINGS
+
+            inlier_threshold = THRESHOLD_SPACINGS * max(median_spacing(source), median_spacing(target))
+        info, inliers = _pose_only(T, p, q, float(inlier_threshold))
+        return T, inliers, info
+    T, inliers = np.asarray(result.transformation, dtype=np.float64), np.asarray(result.inliers)
+    info = dict(result.to_dict(), num_correspondences=None if p is None else len(p))
+    if p is not None and len(inliers) and inliers.max() >= len(p):
+        raise ValueError(f"correspondences: {len(p)} matches, but result.inliers indexes up to {inliers.max()}")
+    return T, inliers, info
+
+
+def _add_lines(scene, T, p, q, inliers, max_lines) -> dict:
+    """Inlier / outlier match lines, before and after the pose: {(pose, kind): handle}; only after-inliers shown."""
+    lines = {}
+    is_in = np.zeros(len(p), bool)
+    is_in[inliers] = True
+    thick = 2.0
+    for which, pp in (("after", transform_points(T, p)), ("before", p)):
+        for kind, mask in (("inlier", is_in), ("outlier", ~is_in)):
+            seg = _segments(pp[mask], q[mask], max_lines)
+            if len(seg):
+                lines[which, kind] = scene.add_line_segments(
+                    f"/lines_{which}_{kind}", seg, COLOURS[kind], thickness=thick, thickness_units="screen",
+                    visible=(which == "after" and kind == "inlier"))
+    return lines
+
+
+def _add_controls(server, info, clouds, lines, counts, max_lines) -> None:
+    """The side panel: the result's summary and the visibility controls of the clouds and lines."""
+    shown_src, n_src, shown_tgt, n_tgt = counts
+    gui = server.gui
+    gui.add_markdown(summary_markdown(info))
+    pose = gui.add_dropdown("source pose", ("after", "before"), initial_value="after",
+                            hint="after: moved by the estimated pose; before: as given")
+    show_target = gui.add_checkbox("target", True)
+    show_source = gui.add_checkbox("source", True)
+    show_in = gui.add_checkbox("inlier lines", True, disabled=not lines)
+    show_out = gui.add_checkbox("outlier lines", False, disabled=not lines)
+    gui.add_markdown(f"{shown_src} / {n_src} source and {shown_tgt} / {n_tgt} target points shown"
+                     + (f"; at most {max_lines} lines per kind" if lines else "; no correspondences given"))
+
+    def refresh(_=None):
+        clouds["target"].visible = show_target.value
+        for name in ("after", "before"):
+            clouds[name].visible = show_source.value and pose.value == name
+        for (name, kind), handle in lines.items():
+            on = show_in.value if kind == "inlier" else show_out.value
+            handle.visible = on and pose.value == name
+
+    for box in (pose, show_target, show_source, show_in, show_out):
+        box.on_update(refresh)
+
+
+def _until_interrupted(server, host: str, block: bool):
+    """Serve until Ctrl-C (then stop the server) when ``block``; return the server."""
+    if block:
+        print(f"serving on http://{host}:{server.get_port()} (Ctrl-C to stop)", flush=True)
+        try:
+            while True:
+                time.sleep(1.0)
+        except KeyboardInterrupt:
+            server.stop()
+    return server
+
+
 def serve(result, source, target, correspondences=None, *, host: str = "127.0.0.1", port: int = 8080,
           block: bool = True, max_points: int = MAX_POINTS, max_lines: int = MAX_LINES, inlier_threshold=None,
           verbose: bool = True, allow_remote: bool = False):
@@ -219,20 +293,7 @@ def serve(result, source, target, correspondences=None, *, host: str = "127.0.0.
         correspondences = getattr(result, "correspondences", None)
     if correspondences is not None:
         p, q = correspondence_points(tuple(correspondences), source, target)
-    if isinstance(result, np.ndarray) or isinstance(result, (list, tuple)):
-        T = np.asarray(result, dtype=np.float64)
-        if T.shape != (4, 4):
-            raise ValueError(f"result: expected a RegistrationResult or a (4, 4) matrix, got shape {T.shape}")
-        if inlier_threshold is None:
-            from .api import THRESHOLD_SPACINGS
-
-            inlier_threshold = THRESHOLD_SPACINGS * max(median_spacing(source), median_spacing(target))
-        info, inliers = _pose_only(T, p, q, float(inlier_threshold))
-    else:
-        T, inliers = np.asarray(result.transformation, dtype=np.float64), np.asarray(result.inliers)
-        info = dict(result.to_dict(), num_correspondences=None if p is None else len(p))
-        if p is not None and len(inliers) and inliers.max() >= len(p):
-            raise ValueError(f"correspondences: {len(p)} matches, but result.inliers indexes up to {inliers.max()}")
+    T, inliers, info = _pose_and_info(result, source, target, p, q, inlier_threshold)
 
     src, tgt = _subsample(source, max_points), _subsample(target, max_points)
     moved = transform_points(T, src)
@@ -244,18 +305,7 @@ def serve(result, source, target, correspondences=None, *, host: str = "127.0.0.
               "after": scene.add_point_cloud("/source_after", moved.astype(np.float32), COLOURS["source"], **common),
               "before": scene.add_point_cloud("/source_before", src.astype(np.float32), COLOURS["source"],
                                               visible=False, **common)}
-    lines = {}
-    if p is not None:
-        is_in = np.zeros(len(p), bool)
-        is_in[inliers] = True
-        thick = 2.0
-        for which, pp in (("after", transform_points(T, p)), ("before", p)):
-            for kind, mask in (("inlier", is_in), ("outlier", ~is_in)):
-                seg = _segments(pp[mask], q[mask], max_lines)
-                if len(seg):
-                    lines[which, kind] = scene.add_line_segments(
-                        f"/lines_{which}_{kind}", seg, COLOURS[kind], thickness=thick, thickness_units="screen",
-                        visible=(which == "after" and kind == "inlier"))
+    lines = {} if p is None else _add_lines(scene, T, p, q, inliers, max_lines)
 
     # Camera: look at the target from above its centre, far enough to see all of it.
     centre = np.median(tgt, axis=0)
@@ -264,35 +314,8 @@ def serve(result, source, target, correspondences=None, *, host: str = "127.0.0.
     server.initial_camera.position = tuple(centre + extent * np.array([0.6, -0.6, 0.9]))
     server.initial_camera.up = (0.0, 0.0, 1.0)
 
-    gui = server.gui
-    gui.add_markdown(summary_markdown(info))
-    pose = gui.add_dropdown("source pose", ("after", "before"), initial_value="after",
-                            hint="after: moved by the estimated pose; before: as given")
-    show_target = gui.add_checkbox("target", True)
-    show_source = gui.add_checkbox("source", True)
-    show_in = gui.add_checkbox("inlier lines", True, disabled=not lines)
-    show_out = gui.add_checkbox("outlier lines", False, disabled=not lines)
-    gui.add_markdown(f"{len(src)} / {len(source)} source and {len(tgt)} / {len(target)} target points shown"
-                     + (f"; at most {max_lines} lines per kind" if lines else "; no correspondences given"))
-
-    def refresh(_=None):
-        clouds["target"].visible = show_target.value
-        for name in ("after", "before"):
-            clouds[name].visible = show_source.value and pose.value == name
-        for (name, kind), handle in lines.items():
-            on = show_in.value if kind == "inlier" else show_out.value
-            handle.visible = on and pose.value == name
-
-    for box in (pose, show_target, show_source, show_in, show_out):
-        box.on_update(refresh)
-    if block:
-        print(f"serving on http://{host}:{server.get_port()} (Ctrl-C to stop)", flush=True)
-        try:
-            while True:
-                time.sleep(1.0)
-        except KeyboardInterrupt:
-            server.stop()
-    return server
+    _add_controls(server, info, clouds, lines, (len(src), len(source), len(tgt), len(target)), max_lines)
+    return _until_interrupted(server, host, block)
 
 def scan_colours(n: int) -> np.ndarray:
     """(n, 3) uint8 distinct colours, one per scan (evenly spaced hues)."""
@@ -325,14 +348,7 @@ def serve_scans(clouds, poses, names=None, *, host: str = "127.0.0.1", port: int
     for k, handle in shown:
         box = server.gui.add_checkbox(names[k], True)
         box.on_update(lambda _, h=handle, b=box: setattr(h, "visible", b.value))
-    if block:
-        print(f"serving on http://{host}:{server.get_port()} (Ctrl-C to stop)", flush=True)
-        try:
-            while True:
-                time.sleep(1.0)
-        except KeyboardInterrupt:
-            server.stop()
-    return server
+    return _until_interrupted(server, host, block)
 
 
 __all__ = ["COLOURS", "MAX_LINES", "MAX_POINTS", "PORT", "check_address", "host_name", "prepare", "scan_colours",
