@@ -139,12 +139,7 @@ def _pair_cases(prefix, group_prefix, split, src, tgt, T, *, ratios, K, radius, 
     return out
 
 
-def build_cases(data_root=None, *, synthetic: int = 3, real_limit: int | None = None,
-                ratios=(0.05, 0.01, 0.003, 0.002), K: int = 5000, with_fpfh: bool = True,
-                new_suite: bool = False) -> list[TrustCase]:
-    """The suite.  ``data_root``: the shared data folder (None: synthetic cases only); ``synthetic``: pairs
-    per synthetic suite; ``real_limit``: at most this many 3DMatch pairs; ``new_suite``: also the reversed
-    real pairs (split "new", see the module docstring)."""
+def _synthetic_cases(synthetic, ratios, K, with_fpfh) -> list:
     from ..data import load_synthetic_indoor, load_synthetic_lidar, load_synthetic_objects
 
     cases = []
@@ -157,8 +152,77 @@ def build_cases(data_root=None, *, synthetic: int = 3, real_limit: int | None = 
                                  pr.transformation, ratios=ratios[:3], K=min(K, 3000), radius=1.5 * spacing,
                                  fpfh_voxel=voxel, success=succ, eval_radius=1.5 * spacing, seed=len(cases),
                                  with_fpfh=with_fpfh)
+    return cases
+
+
+def _threedmatch_cases(root, real_limit, ratios, K, with_fpfh, new_suite) -> list:
+    from ..data.threedmatch import load_fragment_pairs
+
+    cases = []
+    pairs = load_fragment_pairs(root / "3dmatch", voxel_size=0.025)[:real_limit]
+    for i, pr in enumerate(pairs):
+        cases += _pair_cases(f"3dmatch/{pr.name}", "3dmatch", "tune" if i % 2 == 0 else "test", pr.source,
+                             pr.target, pr.transformation, ratios=ratios, K=K, radius=0.025, fpfh_voxel=0.05,
+                             success=("rmse", 0.2), eval_radius=0.0375, seed=i, with_fpfh=with_fpfh)
+        if new_suite:
+            cases += _pair_cases(f"new/3dmatch/{pr.name}-reversed", "new-3dmatch", "new", pr.target, pr.source,
+                                 np.linalg.inv(pr.transformation), ratios=NEW_RATIOS, K=K, radius=0.025,
+                                 fpfh_voxel=0.05, success=("rmse", 0.2), eval_radius=0.0375, seed=1000 + i,
+                                 with_fpfh=with_fpfh)
+    if (root / "stanford_bunny").is_dir() and with_fpfh:  # a fragment against an unrelated object
+        from ..data import load_bunny
+
+        bunny = load_bunny(root / "stanford_bunny", limit=1)[0].source
+        bunny = (bunny - bunny.mean(0)) * 10.0 + pairs[0].target.mean(0)  # room-sized (~1.5 m)
+        for pr in pairs[:4]:
+            try:
+                pq = _fpfh_matches(pr.source, bunny, 0.05)
+            except (ImportError, ValueError):
+                continue
+            cases.append(TrustCase(f"unrelated/bunny-vs-{pr.name}", "unrelated", "test", pr.source, bunny,
+                                   pq[0], pq[1], None))
+    return cases
+
+
+def _scan_cases(pairs, group, kw, new_kw, seed0, new_suite, with_fpfh) -> list:
+    """The cases of real scan pairs (KITTI, the bunny): split "test", and reversed in split "new"."""
+    cases = []
+    for i, pr in enumerate(pairs):
+        cases += _pair_cases(f"{group}/{pr.name}", group, "test", pr.source, pr.target, pr.transformation, seed=0,
+                             with_fpfh=with_fpfh, **kw)
+        if new_suite:
+            cases += _pair_cases(f"new/{group}/{pr.name}-reversed", f"new-{group}", "new", pr.target, pr.source,
+                                 np.linalg.inv(pr.transformation), seed=seed0 + i, with_fpfh=with_fpfh,
+                                 **dict(kw, **new_kw))
+    return cases
+
+
+def build_cases(data_root=None, *, synthetic: int = 3, real_limit: int | None = None,
+                ratios=(0.05, 0.01, 0.003, 0.002), K: int = 5000, with_fpfh: bool = True,
+                new_suite: bool = False) -> list[TrustCase]:
+    """The suite.  ``data_root``: the shared data folder (None: synthetic cases only); ``synthetic``: pairs
+    per synthetic suite; ``real_limit``: at most this many 3DMatch pairs; ``new_suite``: also the reversed
+    real pairs (split "new", see the module docstring)."""
+    cases = _synthetic_cases(synthetic, ratios, K, with_fpfh)
     if data_root is None:
         return cases
+    root = Path(data_root)
+    if (root / "3dmatch").is_dir():
+        cases += _threedmatch_cases(root, real_limit, ratios, K, with_fpfh, new_suite)
+    if real_limit is None and (root / "kitti").is_dir():
+        from ..data.kitti import load_kitti_scans
+
+        kw = dict(ratios=ratios[1:], K=K, radius=0.3, fpfh_voxel=0.6, success=("rre_rte", 5.0, 2.0), eval_radius=0.45)
+        cases += _scan_cases(load_kitti_scans(root / "kitti"), "kitti", kw, {"ratios": NEW_RATIOS}, 2000,
+                             new_suite, with_fpfh)
+    if real_limit is None and (root / "stanford_bunny").is_dir():
+        from ..data import load_bunny
+
+        kw = dict(ratios=ratios[:2], K=min(K, 2000), radius=0.003, fpfh_voxel=0.004, success=("rmse", 0.0075),
+                  eval_radius=0.003)
+        cases += _scan_cases(load_bunny(root / "stanford_bunny"), "bunny", kw, {"ratios": NEW_RATIOS[:1]}, 3000,
+                             new_suite, with_fpfh)
+    return cases
     root = Path(data_root)
     if (root / "3dmatch").is_dir():
         from ..data.threedmatch import load_fragment_pairs
