@@ -11,7 +11,9 @@ import pytest
 from helpers import DATA
 
 from qreg3d.core import kernels
-from qreg3d.core.surface import fit_local_quadrics, local_frames, neighbourhoods
+from qreg3d.core.refine import point_to_plane_step
+from qreg3d.core.surface import fit_local_quadrics, local_frames, neighbourhoods, pca_frames
+from qreg3d.geometry import so3_exp
 
 SRC = str(Path(kernels.__file__).resolve().parents[3])
 RTOL = 1e-9
@@ -107,7 +109,12 @@ rng = np.random.default_rng(5)
 cloud = rng.normal(size=(5000, 3)); cloud[:, 2] = 0.3 * cloud[:, 0] ** 2 + 0.01 * cloud[:, 2]
 idx, _ = neighbourhoods(cloud, cloud[:2000], 50)
 fr = kernels.quadric_frames(cloud, idx, cloud[:2000])
-print(hashlib.sha256(b"".join(np.ascontiguousarray(a).tobytes() for a in vars(fr).values())).hexdigest())
+normals = kernels.pca_normals(cloud, idx)
+w = (rng.uniform(size=(8, 2000)) < 0.5).astype(float)
+R, t = kernels.point_to_plane_step(np.tile(np.eye(3), (8, 1, 1)), rng.normal(size=(8, 3)) * 0.01, cloud[:2000],
+                                   cloud[:2000] + 0.01, normals, w)
+parts = list(vars(fr).values()) + [normals, R, t]
+print(hashlib.sha256(b"".join(np.ascontiguousarray(a).tobytes() for a in parts)).hexdigest())
 """
 
 
@@ -144,6 +151,76 @@ assert kernels.warmup() > 0
 
 
 def test_import_compiles_nothing():
-    out = run_python("import sys, qreg3d; print(sorted(m for m in ('numba', 'scipy.stats', 'open3d', 'torch') "
-                     "if m in sys.modules))")
+    out = run_python("import sys, qreg3d; print(sorted(m for m in ('numba', 'scipy.stats', 'scipy.spatial', 'open3d', "
+                     "'torch') if m in sys.modules))")
     assert out == "[]"
+
+
+def test_pca_normals_match_the_reference():
+    rng = np.random.default_rng(3)
+    for cloud in (random_surface(rng, 3000, "quadric"), random_surface(rng, 3000, "blob")):
+        idx, _ = neighbourhoods(cloud, cloud[:400], 50)
+        ref = np.asarray(pca_frames(cloud[idx], cloud[:400]).normals)
+        got = kernels.pca_normals(cloud, idx)
+        aligned = got * np.sign(np.einsum("ij,ij->i", got, ref))[:, None]  # sign-free, as the trust step uses them
+        close(aligned, ref, "pca normals")
+
+
+def real_pair(shared_data):
+    from qreg3d.data.threedmatch import load_fragment_pairs
+    pr = load_fragment_pairs(shared_data / "3dmatch", voxel_size=0.025)[0]
+    return pr.source, pr.target, pr.transformation
+
+
+def test_pca_normals_match_the_reference_on_a_real_fragment(shared_data):
+    cloud = real_pair(shared_data)[0]
+    centres = cloud[np.random.default_rng(0).choice(len(cloud), 2000, replace=False)]
+    idx, _ = neighbourhoods(cloud, centres, 50)
+    ref = pca_frames(cloud[idx], centres)
+    ok = np.asarray(ref.gap) > 1e-5  # a normal moves by ~eps / gap: defined where the smallest eigenvalue is apart
+    got = kernels.pca_normals(cloud, idx)[ok]
+    close(got * np.sign(np.einsum("ij,ij->i", got, np.asarray(ref.normals)[ok]))[:, None],
+          np.asarray(ref.normals)[ok], "pca normals")
+
+
+def random_refit(rng, K=600, S=9):
+    p = rng.normal(size=(K, 3))
+    n = rng.normal(size=(K, 3))
+    n /= np.linalg.norm(n, axis=1)[:, None]
+    R_true = so3_exp(rng.normal(size=3) * 0.5)
+    q = p @ R_true.T + [0.3, -0.2, 1.0] + 0.01 * rng.normal(size=(K, 3))
+    R = np.stack([so3_exp(rng.normal(size=3) * 0.05) @ R_true for _ in range(S)])
+    t = np.array([0.3, -0.2, 1.0]) + 0.05 * rng.normal(size=(S, 3))
+    w = rng.uniform(size=(S, K)) * (rng.uniform(size=(S, K)) < 0.4)
+    w[2] = 0.0  # a dead chain: returned unchanged by both
+    return R, t, p, q, n, w
+
+
+def check_point_to_plane(R, t, p, q, n, w, **kw):
+    R1, t1 = point_to_plane_step(R, t, p, q, n, w, **kw)
+    R2, t2 = kernels.point_to_plane_step(R, t, p, q, n, w, **kw)
+    close(R2, R1, "R")
+    close(t2, t1, "t")
+    return R2, t2
+
+
+def test_point_to_plane_matches_the_reference_on_random_poses():
+    rng = np.random.default_rng(4)
+    R, t, p, q, n, w = random_refit(rng)
+    R2, t2 = check_point_to_plane(R, t, p, q, n, w)
+    assert np.array_equal(R2[2], R[2]) and np.array_equal(t2[2], t[2])
+    check_point_to_plane(R, t, p, q, n, w, plane_weight=0.0, iterations=5)
+    check_point_to_plane(R, t + 1e3, p + 1e3, q, n, w)  # far from the origin: the centroid keeps the step exact
+
+
+def test_point_to_plane_matches_the_reference_on_a_real_pair(shared_data):
+    source, target, T = real_pair(shared_data)
+    rng = np.random.default_rng(0)
+    i = rng.choice(len(source), 1500, replace=False)
+    p = source[i]
+    q = p @ T[:3, :3].T + T[:3, 3] + 0.005 * rng.normal(size=p.shape)
+    idx, _ = neighbourhoods(target, q, 50)
+    n = kernels.pca_normals(target, idx)
+    R = np.stack([so3_exp(rng.normal(size=3) * 0.03) @ T[:3, :3] for _ in range(5)])
+    t = T[:3, 3] + 0.02 * rng.normal(size=(5, 3))
+    check_point_to_plane(R, t, p, q, n, (rng.uniform(size=(5, len(p))) < 0.7).astype(float))

@@ -10,6 +10,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .checks import as_points, check_scores, check_threshold, correspondence_points, integer, real_number
+from .core import kernels
 from .core.verdict import judge
 from .estimators import Problem, get_estimator
 from .frontend.clouds import ORIENT_VOXELS, match_clouds
@@ -133,13 +134,14 @@ def register(source, target, correspondences, *, method: str = "qreg", scores=No
     inliers = np.flatnonzero(r2 < threshold**2).astype(np.int64)
     # 5. Assess trust, the same way for every method: support test, surfaces' constraint, rival basin, mirror
     #    -> calibrated confidence (docs/trust.md); an estimator's own concern (est.message) makes it unreliable.
+    warmup = est.timings.get("warmup", 0.0) + kernels.warmup()  # trust's kernels too, whatever the method
     t_trust = time.perf_counter()
     verdict = judge(problem, est, _tolerance(tolerance, threshold))
     message = "; ".join(verdict.reasons)
     # 6. Build the result.
     # "warmup" (numba's import and JIT compile / cache load, once per process) is reported apart, not in "total"
-    timings = dict(est.timings, trust=time.perf_counter() - t_trust,
-                   total=time.perf_counter() - start - est.timings.get("warmup", 0.0))
+    timings = dict(est.timings, trust=time.perf_counter() - t_trust, total=time.perf_counter() - start - warmup,
+                   **({"warmup": warmup} if warmup else {}))
     unc = verdict.uncertainty
     return RegistrationResult(
         transformation=T, inliers=inliers, num_inliers=len(inliers), fitness=len(inliers) / len(p),

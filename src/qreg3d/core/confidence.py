@@ -34,8 +34,9 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..geometry import rotate_translate
+from . import kernels
 from .scoring import squared_residuals
-from .surface import pca_frames, unique_rows
+from .surface import unique_rows
 
 __all__ = ["Trust", "assess_pose", "calibrated_confidence", "calibration_features", "chance_inlier_probability",
            "log10_nfa", "match_normals", "runner_up_support", "spread_count", "support_and_runner_up"]
@@ -96,9 +97,9 @@ def match_normals(problem, side: str) -> np.ndarray:
     """(K, 3) unit PCA normals (sign arbitrary) at the matched points of ``side`` ("source": p, "target": q) of
     an :class:`~qreg3d.estimators.Problem`, from the k-neighbourhoods it already gathered: one fit per distinct
     point (:meth:`Problem.unique`), so a point matched several times costs one fit."""
-    centres = problem.p if side == "source" else problem.q
-    first, inverse = problem.unique(side)
-    return np.asarray(pca_frames(problem.patches(side), centres[first]).normals)[inverse]
+    inverse = problem.unique(side)[1]
+    return kernels.pca_normals(problem.source if side == "source" else problem.target,  # = pca_frames' normals
+                               problem.neighbours(side, unique=True))[inverse]
 
 
 def chance_inlier_probability(p_moved: np.ndarray, q: np.ndarray, radii, n_moved=None, n_q=None,

@@ -15,6 +15,7 @@ from array_api_compat import array_namespace, device
 from scipy.spatial.transform import Rotation
 
 from ..geometry import cross_rows
+from . import kernels
 from .scoring import PoseResiduals, rotate_each, squared_residuals, truncated_cost
 
 
@@ -179,7 +180,7 @@ def _refit_shrinking(R, t, p, q, normals, w, threshold, multiplier, steps, inclu
         cols = np.flatnonzero((wi > 0).any(axis=0))
         wc = wi[:, cols]
         R, t = kabsch(p[cols], q[cols], np.where(alive[:, None], wc, 1.0))
-        R, t = point_to_plane_step(R, t, p[cols], q[cols], normals[cols], wc)
+        R, t = kernels.point_to_plane_step(R, t, p[cols], q[cols], normals[cols], wc)  # = point_to_plane_step
         r2 = residuals(R, t)
         cost = truncated_cost(r2, threshold, w)
         # MSAC support: sum of min(r^2, tau^2), so chance inliers near tau weigh little

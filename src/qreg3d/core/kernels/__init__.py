@@ -55,8 +55,15 @@ def _modules():
             if "numba" in sys.modules:  # ... or, if the caller imported it already, from its live config
                 sys.modules["numba"].config.CACHE_DIR = path
         _STATE["configured"] = True
-    from . import _surface
-    return _surface
+    from . import _normals, _refine, _surface
+    return _Compiled(_surface.quadric_frames, _normals.pca_normals, _refine.point_to_plane)
+
+
+@dataclass(frozen=True)
+class _Compiled:
+    quadric_frames: object
+    pca_normals: object
+    point_to_plane: object
 
 
 def warmup() -> float:
@@ -66,7 +73,10 @@ def warmup() -> float:
     t0 = time.perf_counter()
     _modules()
     cloud = np.random.default_rng(0).normal(size=(8, 3))
-    quadric_frames(cloud, np.tile(np.arange(8, dtype=np.int64), (2, 1)), cloud[:2].copy())
+    idx = np.tile(np.arange(8, dtype=np.int64), (2, 1))
+    quadric_frames(cloud, idx, cloud[:2].copy())
+    pca_normals(cloud, idx)
+    point_to_plane_step(np.eye(3)[None], np.zeros((1, 3)), cloud, cloud, cloud, np.ones((1, 8)))
     _STATE["warm"] = True
     return time.perf_counter() - t0
 
@@ -108,4 +118,37 @@ def quadric_frames(cloud: np.ndarray, idx: np.ndarray, centres: np.ndarray, ridg
     return out
 
 
-__all__ = ["KernelFrames", "cache_dir", "quadric_frames", "warmup"]
+def pca_normals(cloud: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """``surface.pca_frames(cloud[idx], ...).normals`` without gathering the patches.
+
+    Args:
+        cloud: (N, 3) float64 points.
+        idx: (U, k) int64 neighbour rows of ``cloud``.
+    Returns:
+        (U, 3) float64 unit normals (cloud frame; sign arbitrary, as the reference's).
+    """
+    idx = np.ascontiguousarray(idx, dtype=np.int64)
+    out = np.empty((len(idx), 3))
+    _modules().pca_normals(np.ascontiguousarray(cloud, dtype=np.float64), idx, out)
+    return out
+
+
+def point_to_plane_step(R, t, p, q, normals, weights, plane_weight: float = 4.0, iterations: int = 2):
+    """:func:`qreg3d.core.refine.point_to_plane_step` for S poses, compiled.
+
+    Args:
+        R: (S, 3, 3), t: (S, 3) poses source -> target.
+        p, q: (K, 3) matched points.
+        normals: (K, 3) target normals (sign irrelevant).
+        weights: (S, K) non-negative (0 leaves a match out).
+        plane_weight, iterations: as the reference's.
+    Returns:
+        R (S, 3, 3), t (S, 3) float64.
+    """
+    f64 = [np.ascontiguousarray(a, dtype=np.float64) for a in (R, t, p, q, normals, weights)]
+    R_out, t_out = np.empty_like(f64[0]), np.empty_like(f64[1])
+    _modules().point_to_plane(*f64, float(plane_weight), int(iterations), R_out, t_out)
+    return R_out, t_out
+
+
+__all__ = ["KernelFrames", "cache_dir", "pca_normals", "point_to_plane_step", "quadric_frames", "warmup"]
