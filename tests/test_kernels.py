@@ -12,6 +12,7 @@ from helpers import DATA
 
 from qreg3d.core import kernels
 from qreg3d.core.refine import point_to_plane_step
+from qreg3d.core.scoring import squared_residuals
 from qreg3d.core.surface import fit_local_quadrics, local_frames, neighbourhoods, pca_frames
 from qreg3d.geometry import so3_exp
 
@@ -113,7 +114,7 @@ normals = kernels.pca_normals(cloud, idx)
 w = (rng.uniform(size=(8, 2000)) < 0.5).astype(float)
 R, t = kernels.point_to_plane_step(np.tile(np.eye(3), (8, 1, 1)), rng.normal(size=(8, 3)) * 0.01, cloud[:2000],
                                    cloud[:2000] + 0.01, normals, w)
-parts = list(vars(fr).values()) + [normals, R, t]
+parts = list(vars(fr).values()) + [normals, R, t, kernels.pose_residuals(R, t, cloud[:2000], cloud[:2000])]
 print(hashlib.sha256(b"".join(np.ascontiguousarray(a).tobytes() for a in parts)).hexdigest())
 """
 
@@ -224,3 +225,11 @@ def test_point_to_plane_matches_the_reference_on_a_real_pair(shared_data):
     R = np.stack([so3_exp(rng.normal(size=3) * 0.03) @ T[:3, :3] for _ in range(5)])
     t = T[:3, 3] + 0.02 * rng.normal(size=(5, 3))
     check_point_to_plane(R, t, p, q, n, (rng.uniform(size=(5, len(p))) < 0.7).astype(float))
+
+
+def test_pose_residuals_match_the_reference():
+    rng = np.random.default_rng(6)
+    R, t, p, q, _, _ = random_refit(rng)
+    for shift in (0.0, 1e3):  # far from the origin too
+        ref = squared_residuals(R, t + shift, p, q + shift)
+        close(kernels.pose_residuals(R, t + shift, p, q + shift), ref, "squared residuals")

@@ -16,7 +16,7 @@ from scipy.spatial.transform import Rotation
 
 from ..geometry import cross_rows
 from . import kernels
-from .scoring import PoseResiduals, rotate_each, squared_residuals, truncated_cost
+from .scoring import rotate_each, squared_residuals, truncated_cost
 
 
 def kabsch(p, q, weights=None):
@@ -158,7 +158,9 @@ def _refit_shrinking(R, t, p, q, normals, w, threshold, multiplier, steps, inclu
     when fewer than 3 inliers remain.  Returns, per chain, the pose of lowest MSAC cost among its refits (and
     its start with ``include_start``; ties keep the earlier one)."""
     taus = np.geomspace(multiplier * threshold, threshold, steps)
-    residuals = PoseResiduals(p, q)  # one (S, 15) x (15, K) product per level
+    def residuals(R, t):  # compiled squared_residuals of S poses (PoseResiduals' numbers to ~1e-16 |p|^2)
+        return kernels.pose_residuals(R, t, p, q)
+
     r2 = residuals(R, t)
     cost = truncated_cost(r2, threshold, w)
     best = _Refits(R.copy(), t.copy(), (r2 < threshold**2) @ w, cost if include_start else np.full(len(R), np.inf),

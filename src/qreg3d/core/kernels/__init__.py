@@ -56,7 +56,8 @@ def _modules():
                 sys.modules["numba"].config.CACHE_DIR = path
         _STATE["configured"] = True
     from . import _normals, _refine, _surface
-    return _Compiled(_surface.quadric_frames, _normals.pca_normals, _refine.point_to_plane)
+    return _Compiled(_surface.quadric_frames, _normals.pca_normals, _refine.point_to_plane,
+                     _refine.pose_residuals)
 
 
 @dataclass(frozen=True)
@@ -64,6 +65,7 @@ class _Compiled:
     quadric_frames: object
     pca_normals: object
     point_to_plane: object
+    pose_residuals: object
 
 
 def warmup() -> float:
@@ -77,6 +79,7 @@ def warmup() -> float:
     quadric_frames(cloud, idx, cloud[:2].copy())
     pca_normals(cloud, idx)
     point_to_plane_step(np.eye(3)[None], np.zeros((1, 3)), cloud, cloud, cloud, np.ones((1, 8)))
+    pose_residuals(np.eye(3)[None], np.zeros((1, 3)), cloud, cloud)
     _STATE["warm"] = True
     return time.perf_counter() - t0
 
@@ -151,4 +154,18 @@ def point_to_plane_step(R, t, p, q, normals, weights, plane_weight: float = 4.0,
     return R_out, t_out
 
 
-__all__ = ["KernelFrames", "cache_dir", "pca_normals", "point_to_plane_step", "quadric_frames", "warmup"]
+def pose_residuals(R, t, p, q) -> np.ndarray:
+    """(S, K) float64 squared residuals ``|R_s p_i + t_s - q_i|^2``: ``scoring.squared_residuals`` for S poses.
+
+    Args:
+        R: (S, 3, 3), t: (S, 3) poses source -> target.
+        p, q: (K, 3) matched points.
+    """
+    R, t, p, q = (np.ascontiguousarray(a, dtype=np.float64) for a in (R, t, p, q))
+    out = np.empty((len(R), len(p)))
+    _modules().pose_residuals(R, t, p, q, out)
+    return out
+
+
+__all__ = ["KernelFrames", "cache_dir", "pca_normals", "point_to_plane_step", "pose_residuals", "quadric_frames",
+           "warmup"]

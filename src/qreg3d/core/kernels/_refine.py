@@ -121,4 +121,17 @@ def point_to_plane(R, t, p, q, normals, w, plane_weight, iterations, R_out, t_ou
             R_out[s] = Rn
 
 
-__all__ = ["point_to_plane"]
+@njit(cache=True)
+def pose_residuals(R, t, p, q, out):
+    """``|R_s p_i + t_s - q_i|^2`` of S poses R (S, 3, 3), t (S, 3) on p, q (K, 3) into out (S, K): the direct
+    float64 arithmetic of ``scoring.squared_residuals`` (the reference), ~3 ulp of the residual."""
+    for s in range(R.shape[0]):
+        for i in range(p.shape[0]):
+            acc = 0.0
+            for a in range(3):
+                d = R[s, a, 0] * p[i, 0] + R[s, a, 1] * p[i, 1] + R[s, a, 2] * p[i, 2] + t[s, a] - q[i, a]
+                acc += d * d
+            out[s, i] = acc
+
+
+__all__ = ["point_to_plane", "pose_residuals"]
