@@ -7,8 +7,8 @@ KISS-Matcher's own pipeline); plus the cold / warm start of a fresh process.
 
 Cases: (a) K = 5000 GT + outlier matches at 5 % on the shared 3DMatch pairs (2.5 cm, threshold 7.5 cm);
 (b) FPFH matches of those fragments voxelised at 5 cm, Open3D's normal signs, threshold 10 cm (SC2-PCR's protocol);
-(c) FPFH keypoint matches (0.3 m voxels) of the shared KITTI scans, surfaces on the clouds as stored, default
-threshold; (d) raw scans (3DMatch 5 cm, KITTI 0.3 m).  Each method's fastest of ``--repeat`` interleaved runs per
+(c) FPFH keypoint matches (0.3 m voxels) of the shared KITTI scans and the fast_gicp LiDAR pair, surfaces on the clouds as stored, default
+threshold; (d) raw scans (3DMatch 5 cm, LiDAR 0.3 m).  Each method's fastest of ``--repeat`` interleaved runs per
 case, wall clock; RR: rotation error < 15 deg and translation error < 0.3 m (3DMatch), < 5 deg and 0.6 m (KITTI).
 """
 from __future__ import annotations
@@ -24,6 +24,7 @@ import numpy as np
 from _common import markdown_table, require_data, rotation_error_deg
 
 import qreg3d
+from qreg3d.data.io import read_points, read_transform
 from qreg3d.data.kitti import load_kitti_scans
 from qreg3d.data.synthetic import correspondences_from_ground_truth
 from qreg3d.data.threedmatch import load_fragment_pairs
@@ -45,12 +46,19 @@ def cases(num_pairs):
                correspondences=(src[cf[:, 0]], tgt[cf[:, 1]])), pr.transformation)
         yield ("(d) raw 3DMatch 5 cm", "3dmatch", pr.name, dict(source=pr.source, target=pr.target, voxel=0.05),
                pr.transformation)
-    for i, pr in enumerate(load_kitti_scans(require_data("kitti"))):
-        src, tgt, cf, _ = qreg3d.frontend.fpfh_correspondences(pr.source, pr.target, 0.3)
-        yield ("(c) KITTI FPFH 0.3 m", "kitti", pr.name, dict(source=pr.source, target=pr.target, seed=i,
-               correspondences=(src[cf[:, 0]], tgt[cf[:, 1]])), pr.transformation)
-        yield ("(d) raw KITTI 0.3 m", "kitti", pr.name, dict(source=pr.source, target=pr.target, voxel=0.3),
-               pr.transformation)
+    for i, (name, source, target, T) in enumerate(lidar_scans()):
+        src, tgt, cf, _ = qreg3d.frontend.fpfh_correspondences(source, target, 0.3)
+        yield ("(c) LiDAR FPFH 0.3 m", "kitti", name, dict(source=source, target=target, seed=i,
+               correspondences=(src[cf[:, 0]], tgt[cf[:, 1]])), T)
+        yield ("(d) raw LiDAR 0.3 m", "kitti", name, dict(source=source, target=target, voxel=0.3), T)
+
+
+def lidar_scans():
+    """The shared KITTI scans and the fast_gicp outdoor pair, as stored: [(name, source, target, T source -> target)]."""
+    out = [(pr.name, pr.source, pr.target, pr.transformation) for pr in load_kitti_scans(require_data("kitti"))]
+    gicp = require_data("lidar_fast_gicp")
+    return out + [("fast_gicp", read_points(gicp / "251371071.pcd"), read_points(gicp / "251370668.pcd"),
+                   read_transform(gicp / "relative.txt"))]
 
 
 def run(method, kw):
