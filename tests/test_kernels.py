@@ -233,3 +233,23 @@ def test_pose_residuals_match_the_reference():
     for shift in (0.0, 1e3):  # far from the origin too
         ref = squared_residuals(R, t + shift, p, q + shift)
         close(kernels.pose_residuals(R, t + shift, p, q + shift), ref, "squared residuals")
+
+
+_REGISTER_DIGEST = """
+import hashlib, numpy as np, qreg3d
+from qreg3d.data.synthetic import correspondences_from_ground_truth, scan_pairs
+h = hashlib.sha256()
+for i, pair in enumerate(scan_pairs(2, "room", seed=0)):
+    for ratio in (0.05, 0.01):
+        c, _ = correspondences_from_ground_truth(pair.source, pair.target, pair.transformation, 1500, ratio, seed=i)
+        r = qreg3d.register(pair.source, pair.target, c, method="qreg", seed=i)
+        h.update(r.transformation.tobytes() + np.float64(r.confidence).tobytes())
+print(h.hexdigest())
+"""
+
+
+def test_register_bits_do_not_depend_on_the_thread_count():
+    # the whole qreg path (kernels, BLAS, kd-tree queries) at 1 and 2 threads, as dask workers and a laptop run it
+    digests = {n: run_python(_REGISTER_DIGEST, NUMBA_NUM_THREADS=str(n), OMP_NUM_THREADS=str(n),
+                             OPENBLAS_NUM_THREADS=str(n)) for n in (1, 2)}
+    assert digests[1] == digests[2]
