@@ -11,7 +11,7 @@ import pytest
 from helpers import DATA
 
 from qreg3d.core import kernels
-from qreg3d.core.refine import point_to_plane_step
+from qreg3d.core.refine import anchored_refinement, point_to_plane_step
 from qreg3d.core.scoring import squared_residuals
 from qreg3d.core.surface import fit_local_quadrics, local_frames, neighbourhoods, pca_frames
 from qreg3d.geometry import so3_exp
@@ -114,7 +114,10 @@ normals = kernels.pca_normals(cloud, idx)
 w = (rng.uniform(size=(8, 2000)) < 0.5).astype(float)
 R, t = kernels.point_to_plane_step(np.tile(np.eye(3), (8, 1, 1)), rng.normal(size=(8, 3)) * 0.01, cloud[:2000],
                                    cloud[:2000] + 0.01, normals, w)
-parts = list(vars(fr).values()) + [normals, R, t, kernels.pose_residuals(R, t, cloud[:2000], cloud[:2000])]
+anchors = np.arange(0, 2000, 50)
+A = kernels.anchored_refinement(np.tile(np.eye(3), (len(anchors), 1, 1)), anchors, cloud[:2000], cloud[:2000] + 0.01,
+                                normals, normals, 0.05)
+parts = list(vars(fr).values()) + [normals, R, t, kernels.pose_residuals(R, t, cloud[:2000], cloud[:2000]), *A]
 print(hashlib.sha256(b"".join(np.ascontiguousarray(a).tobytes() for a in parts)).hexdigest())
 """
 
@@ -253,3 +256,40 @@ def test_register_bits_do_not_depend_on_the_thread_count():
     digests = {n: run_python(_REGISTER_DIGEST, NUMBA_NUM_THREADS=str(n), OMP_NUM_THREADS=str(n),
                              OPENBLAS_NUM_THREADS=str(n)) for n in (1, 2)}
     assert digests[1] == digests[2]
+
+
+def anchored_case(rng, K=1500, S=24):
+    p = rng.uniform(-1, 1, (K, 3))
+    R_true = so3_exp(rng.normal(size=3))
+    q = p @ R_true.T + 0.3 + 0.003 * rng.normal(size=(K, 3))
+    q[200:] = rng.uniform(-1, 1, (K - 200, 3))  # 200 true matches, the rest outliers
+    n_p = rng.normal(size=(K, 3))
+    n_p /= np.linalg.norm(n_p, axis=1)[:, None]
+    R = np.stack([so3_exp(rng.normal(size=3) * 0.3) @ R_true for _ in range(S)])
+    return R, rng.integers(0, 300, S), p, q, n_p, n_p @ R_true.T
+
+
+def test_anchored_refinement_matches_the_reference():
+    rng = np.random.default_rng(7)
+    R, anchors, p, q, n_p, n_q = anchored_case(rng)
+    for weights in (None, rng.uniform(0.5, 1.0, len(p))):
+        ref = anchored_refinement(R, anchors, p, q, n_p, n_q, 0.05, weights)
+        got = kernels.anchored_refinement(R, anchors, p, q, n_p, n_q, 0.05, weights)
+        for name, a, b in zip(("R", "t", "support"), got, ref):
+            close(a, b, name)
+
+
+def test_anchored_refinement_matches_the_reference_on_a_real_pair(shared_data):
+    from qreg3d.data.synthetic import correspondences_from_ground_truth
+    source, target, T = real_pair(shared_data)
+    c, _ = correspondences_from_ground_truth(source, target, T, 2000, 0.05, seed=0, match_radius=0.025)
+    p, q = source[c[:, 0]], target[c[:, 1]]
+    n_p = kernels.pca_normals(source, neighbourhoods(source, p, 50)[0])
+    n_q = kernels.pca_normals(target, neighbourhoods(target, q, 50)[0])
+    rng = np.random.default_rng(0)
+    U, _, Vt = np.linalg.svd(T[:3, :3])  # the stored GT rotation is orthonormal to its printed digits only, and the
+    R = np.stack([so3_exp(rng.normal(size=3) * 0.2) @ U @ Vt for _ in range(32)])  # reference's |Ra|=|a| needs it
+    anchors = rng.integers(0, len(p), 32)
+    for a, b, name in zip(kernels.anchored_refinement(R, anchors, p, q, n_p, n_q, 0.075),
+                          anchored_refinement(R, anchors, p, q, n_p, n_q, 0.075), ("R", "t", "support")):
+        close(a, b, name)

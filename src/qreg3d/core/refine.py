@@ -363,8 +363,8 @@ def multi_start_local_optimisation(R, t, support, best: int, p, q, normals, thre
     if (options.lo_anchored > 0 and anchors is not None and normals_p is not None
             and quick.support[int(np.argmin(quick.cost))] / w_max < options.lo_anchored_below):
         top = np.lexsort((np.arange(len(support)), -support))[:options.lo_anchored]
-        Ra, ta, sa = anchored_refinement(R[top], np.asarray(anchors)[top], p, q, normals_p, normals, threshold,
-                                         weights)
+        Ra, ta, sa = kernels.anchored_refinement(R[top], np.asarray(anchors)[top], p, q, normals_p, normals,  # =
+                                                 threshold, weights)  # anchored_refinement, compiled
         more = top_distinct(Ra, ta, sa, int(np.lexsort((np.arange(len(sa)), -sa))[0]), options.lo_candidates,
                             threshold, centre)
         extra = _refit_shrinking(Ra[more], ta[more], p, q, normals, w, threshold, options.lo_threshold_multiplier,

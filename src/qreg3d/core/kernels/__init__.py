@@ -55,9 +55,9 @@ def _modules():
             if "numba" in sys.modules:  # ... or, if the caller imported it already, from its live config
                 sys.modules["numba"].config.CACHE_DIR = path
         _STATE["configured"] = True
-    from . import _normals, _refine, _surface
+    from . import _anchored, _normals, _refine, _surface
     return _Compiled(_surface.quadric_frames, _normals.pca_normals, _refine.point_to_plane,
-                     _refine.pose_residuals)
+                     _refine.pose_residuals, _anchored.anchored)
 
 
 @dataclass(frozen=True)
@@ -66,6 +66,7 @@ class _Compiled:
     pca_normals: object
     point_to_plane: object
     pose_residuals: object
+    anchored: object
 
 
 def warmup() -> float:
@@ -80,6 +81,7 @@ def warmup() -> float:
     pca_normals(cloud, idx)
     point_to_plane_step(np.eye(3)[None], np.zeros((1, 3)), cloud, cloud, cloud, np.ones((1, 8)))
     pose_residuals(np.eye(3)[None], np.zeros((1, 3)), cloud, cloud)
+    anchored_refinement(np.eye(3)[None], np.zeros(1, np.int64), cloud, cloud, cloud, cloud, 1.0, None, (5.0, 0.0))
     _STATE["warm"] = True
     return time.perf_counter() - t0
 
@@ -167,5 +169,28 @@ def pose_residuals(R, t, p, q) -> np.ndarray:
     return out
 
 
-__all__ = ["KernelFrames", "cache_dir", "pca_normals", "point_to_plane_step", "pose_residuals", "quadric_frames",
-           "warmup"]
+def anchored_refinement(R, anchors, p, q, normals_p, normals_q, threshold: float, weights=None, angles=None,
+                        prior: float = 1.0):
+    """:func:`qreg3d.core.refine.anchored_refinement`, compiled (same arguments and returns).
+
+    Args:
+        R: (S, 3, 3) rotations; anchors: (S,) int correspondence of each hypothesis.
+        p, q, normals_p, normals_q: (K, 3) matched points and unit normals (sign-free).
+        threshold: tau; weights: optional (K,); angles: degrees (None: ``refine.ANCHOR_ANGLES``); prior: as there.
+    Returns:
+        R (S, 3, 3), t (S, 3) with ``t = q_a - R p_a``, support (S,).
+    """
+    from ..refine import ANCHOR_ANGLES, NORMAL_AGREEMENT  # (refine imports this package: no cycle at import time)
+    angles = ANCHOR_ANGLES if angles is None else angles
+    S, K = len(R), len(p)
+    f64 = [np.ascontiguousarray(a, dtype=np.float64) for a in (p, q, normals_p, normals_q)]
+    w_m = np.ones(K) if weights is None else np.ascontiguousarray(weights, dtype=np.float64)
+    R_out, t_out, support = np.empty((S, 3, 3)), np.empty((S, 3)), np.empty(S)
+    _modules().anchored(np.ascontiguousarray(R, dtype=np.float64), np.ascontiguousarray(anchors, dtype=np.int64),
+                        *f64, w_m, float(threshold), np.sin(np.radians(np.asarray(angles, dtype=np.float64))),
+                        float(prior), float(NORMAL_AGREEMENT), R_out, t_out, support)
+    return R_out, t_out, support
+
+
+__all__ = ["KernelFrames", "anchored_refinement", "cache_dir", "pca_normals", "point_to_plane_step", "pose_residuals",
+           "quadric_frames", "warmup"]

@@ -9,6 +9,14 @@ SWEEPS = 32  # cyclic Jacobi on 3x3 converges quadratically: ~4-6 sweeps reach t
 
 
 @njit(cache=True)
+def zero2(a):
+    """a[:] = 0 for a 2-D array, as a plain loop (a slice assignment compiles numba's broadcasting: JIT seconds)."""
+    for i in range(a.shape[0]):
+        for j in range(a.shape[1]):
+            a[i, j] = 0.0
+
+
+@njit(cache=True)
 def eigh3(A, lam, V):
     """Eigen-decomposition of the symmetric 3x3 A (overwritten): ascending eigenvalues lam (3,), eigenvectors as
     the columns of V (3, 3), each column signed so that its largest-magnitude entry is positive (a convention of
@@ -95,4 +103,4 @@ def cholesky_solve(M, b):
         b[i] = acc / M[i, i]
 
 
-__all__ = ["cholesky_solve", "eigh3"]
+__all__ = ["cholesky_solve", "eigh3", "zero2"]

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ._linalg import eigh3
+from ._linalg import eigh3, zero2
 
 
 @njit(cache=True)
@@ -23,13 +23,13 @@ def pca_normals(cloud, idx, normals):
     n, k = idx.shape
     cov, V, lam, mean = np.empty((3, 3)), np.empty((3, 3)), np.empty(3), np.empty(3)
     for u in range(n):
-        mean[:] = 0.0
+        mean[0] = mean[1] = mean[2] = 0.0
         for j in range(k):
             for d in range(3):
                 mean[d] += cloud[idx[u, j], d]
         for d in range(3):
             mean[d] /= k
-        cov[:] = 0.0
+        zero2(cov)
         for j in range(k):
             r = idx[u, j]
             y0, y1, y2 = cloud[r, 0] - mean[0], cloud[r, 1] - mean[1], cloud[r, 2] - mean[2]

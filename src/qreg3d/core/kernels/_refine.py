@@ -36,7 +36,9 @@ def _system(R, t, p, q, normals, w, plane_weight, A, b, c):
     """Normal equations A (6, 6), b (6,) of one pose about the weighted centroid c (3,) of the moved points;
     returns the weight sum."""
     K = p.shape[0]
-    sw, c[:] = 0.0, 0.0
+    sw = 0.0
+    for a in range(3):
+        c[a] = 0.0
     for i in range(K):
         if w[i] != 0.0:
             sw += w[i]
@@ -44,8 +46,10 @@ def _system(R, t, p, q, normals, w, plane_weight, A, b, c):
                 c[a] += w[i] * (R[a, 0] * p[i, 0] + R[a, 1] * p[i, 1] + R[a, 2] * p[i, 2])
     for a in range(3):
         c[a] /= max(sw, 1e-300)
-    A[:] = 0.0
-    b[:] = 0.0
+    for a in range(6):
+        b[a] = 0.0
+        for d in range(6):
+            A[a, d] = 0.0
     J = np.empty(6)
     for i in range(K):
         wi = w[i]
@@ -99,7 +103,10 @@ def point_to_plane(R, t, p, q, normals, w, plane_weight, iterations, R_out, t_ou
     refined poses into R_out (S, 3, 3), t_out (S, 3) (a pose whose weights are all 0 is copied unchanged)."""
     A, b, c, dR, Rn = np.empty((6, 6)), np.empty(6), np.empty(3), np.empty((3, 3)), np.empty((3, 3))
     for s in range(R.shape[0]):
-        R_out[s], t_out[s] = R[s], t[s]
+        for i in range(3):  # explicit copies: array assignment compiles numba's broadcasting (seconds of JIT)
+            t_out[s, i] = t[s, i]
+            for j in range(3):
+                R_out[s, i, j] = R[s, i, j]
         for _ in range(iterations):
             sw = _system(R_out[s], t_out[s], p, q, normals, w[s], plane_weight, A, b, c)
             if not sw > 0:
@@ -118,7 +125,9 @@ def point_to_plane(R, t, p, q, normals, w, plane_weight, iterations, R_out, t_ou
                     Rn[i, j] = dR[i, 0] * R_out[s, 0, j] + dR[i, 1] * R_out[s, 1, j] + dR[i, 2] * R_out[s, 2, j]
             for i in range(3):
                 t_out[s, i] += -b[3 + i] + c[i] - (dR[i, 0] * c[0] + dR[i, 1] * c[1] + dR[i, 2] * c[2])
-            R_out[s] = Rn
+            for i in range(3):
+                for j in range(3):
+                    R_out[s, i, j] = Rn[i, j]
 
 
 @njit(cache=True)

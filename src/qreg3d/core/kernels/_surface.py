@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from ._linalg import cholesky_solve, eigh3
+from ._linalg import cholesky_solve, eigh3, zero2
 
 BLOCK = 32  # points per parallel task: the scratch arrays are allocated once per block, not once per point
 
@@ -25,7 +25,7 @@ def _patch(cloud, nbrs, centre, yt, second, basis, lam):
     """Centred patch yt (3, k), its second moments (surface.patch_basis), their eigenbasis; returns the RMS
     radius (from the trace: a rotation does not change it)."""
     k = nbrs.shape[0]
-    second[:] = 0.0
+    zero2(second)
     for j in range(k):
         for d in range(3):
             yt[d, j] = cloud[nbrs[j], d] - centre[d]
@@ -44,7 +44,7 @@ def _patch(cloud, nbrs, centre, yt, second, basis, lam):
 def _gram(yt, basis, scale, m, gram):
     """(9, 9) Gram matrix of the 9 moments (xx, yy, zz, xy, xz, yz, x, y, z) of the patch in its basis, in patch
     units (the reference's ``gram``)."""
-    gram[:] = 0.0
+    zero2(gram)
     for j in range(yt.shape[1]):
         x0, x1, x2 = yt[0, j], yt[1, j], yt[2, j]
         a = (basis[0, 0] * x0 + basis[1, 0] * x1 + basis[2, 0] * x2) / scale
@@ -63,12 +63,12 @@ def _gram(yt, basis, scale, m, gram):
 def _solve(gram, ridge, rg, normal, rhs, col, scaled, w):
     """Normal equations of eq. 7 from the Gram matrix, Jacobi-scaled + ridge, solved (w (8,)); returns the
     summed squared algebraic residual w^T N w - 2 w^T b + d^T d (clamped at 0: rounding)."""
-    rg[:] = 0.0  # rows @ gram (8, 9)
+    zero2(rg)  # rows @ gram (8, 9)
     for t in range(_ROW_TERMS.shape[0]):
         i, a, v = int(_ROW_TERMS[t, 0]), int(_ROW_TERMS[t, 1]), _ROW_TERMS[t, 2]
         for b in range(9):
             rg[i, b] += v * gram[a, b]
-    normal[:] = 0.0
+    zero2(normal)
     for t in range(_ROW_TERMS.shape[0]):
         j, b, v = int(_ROW_TERMS[t, 0]), int(_ROW_TERMS[t, 1]), _ROW_TERMS[t, 2]
         for i in range(8):
