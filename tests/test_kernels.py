@@ -11,7 +11,7 @@ import pytest
 from helpers import DATA
 
 from qreg3d.core import kernels
-from qreg3d.core.refine import anchored_refinement, point_to_plane_step
+from qreg3d.core.refine import ANCHOR_ANGLES, NORMAL_AGREEMENT, anchored_refinement, point_to_plane_step
 from qreg3d.core.scoring import squared_residuals
 from qreg3d.core.surface import fit_local_quadrics, local_frames, neighbourhoods, pca_frames
 from qreg3d.geometry import so3_exp
@@ -115,8 +115,8 @@ w = (rng.uniform(size=(8, 2000)) < 0.5).astype(float)
 R, t = kernels.point_to_plane_step(np.tile(np.eye(3), (8, 1, 1)), rng.normal(size=(8, 3)) * 0.01, cloud[:2000],
                                    cloud[:2000] + 0.01, normals, w)
 anchors = np.arange(0, 2000, 50)
-A = kernels.anchored_refinement(np.tile(np.eye(3), (len(anchors), 1, 1)), anchors, cloud[:2000], cloud[:2000] + 0.01,
-                                normals, normals, 0.05)
+A = kernels.anchored_refinement(np.tile(np.eye(3), (len(anchors), 1, 1)), anchors, cloud[:2000],
+                                cloud[:2000] + 0.01, normals, normals, 0.05, None, (30.0, 15.0, 5.0, 0.0), 0.866)
 parts = list(vars(fr).values()) + [normals, R, t, kernels.pose_residuals(R, t, cloud[:2000], cloud[:2000]), *A]
 print(hashlib.sha256(b"".join(np.ascontiguousarray(a).tobytes() for a in parts)).hexdigest())
 """
@@ -274,7 +274,7 @@ def test_anchored_refinement_matches_the_reference():
     R, anchors, p, q, n_p, n_q = anchored_case(rng)
     for weights in (None, rng.uniform(0.5, 1.0, len(p))):
         ref = anchored_refinement(R, anchors, p, q, n_p, n_q, 0.05, weights)
-        got = kernels.anchored_refinement(R, anchors, p, q, n_p, n_q, 0.05, weights)
+        got = kernels.anchored_refinement(R, anchors, p, q, n_p, n_q, 0.05, weights, ANCHOR_ANGLES, NORMAL_AGREEMENT)
         for name, a, b in zip(("R", "t", "support"), got, ref):
             close(a, b, name)
 
@@ -290,6 +290,6 @@ def test_anchored_refinement_matches_the_reference_on_a_real_pair(shared_data):
     U, _, Vt = np.linalg.svd(T[:3, :3])  # the stored GT rotation is orthonormal to its printed digits only, and the
     R = np.stack([so3_exp(rng.normal(size=3) * 0.2) @ U @ Vt for _ in range(32)])  # reference's |Ra|=|a| needs it
     anchors = rng.integers(0, len(p), 32)
-    for a, b, name in zip(kernels.anchored_refinement(R, anchors, p, q, n_p, n_q, 0.075),
-                          anchored_refinement(R, anchors, p, q, n_p, n_q, 0.075), ("R", "t", "support")):
+    got = kernels.anchored_refinement(R, anchors, p, q, n_p, n_q, 0.075, None, ANCHOR_ANGLES, NORMAL_AGREEMENT)
+    for a, b, name in zip(got, anchored_refinement(R, anchors, p, q, n_p, n_q, 0.075), ("R", "t", "support")):
         close(a, b, name)

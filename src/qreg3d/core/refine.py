@@ -364,7 +364,7 @@ def multi_start_local_optimisation(R, t, support, best: int, p, q, normals, thre
             and quick.support[int(np.argmin(quick.cost))] / w_max < options.lo_anchored_below):
         top = np.lexsort((np.arange(len(support)), -support))[:options.lo_anchored]
         Ra, ta, sa = kernels.anchored_refinement(R[top], np.asarray(anchors)[top], p, q, normals_p, normals,  # =
-                                                 threshold, weights)  # anchored_refinement, compiled
+                                                 threshold, weights, ANCHOR_ANGLES, NORMAL_AGREEMENT)  # compiled
         more = top_distinct(Ra, ta, sa, int(np.lexsort((np.arange(len(sa)), -sa))[0]), options.lo_candidates,
                             threshold, centre)
         extra = _refit_shrinking(Ra[more], ta[more], p, q, normals, w, threshold, options.lo_threshold_multiplier,

@@ -81,7 +81,7 @@ def warmup() -> float:
     pca_normals(cloud, idx)
     point_to_plane_step(np.eye(3)[None], np.zeros((1, 3)), cloud, cloud, cloud, np.ones((1, 8)))
     pose_residuals(np.eye(3)[None], np.zeros((1, 3)), cloud, cloud)
-    anchored_refinement(np.eye(3)[None], np.zeros(1, np.int64), cloud, cloud, cloud, cloud, 1.0, None, (5.0, 0.0))
+    anchored_refinement(np.eye(3)[None], np.zeros(1, np.int64), cloud, cloud, cloud, cloud, 1.0, None, (5.0,), 0.9)
     _STATE["warm"] = True
     return time.perf_counter() - t0
 
@@ -169,26 +169,25 @@ def pose_residuals(R, t, p, q) -> np.ndarray:
     return out
 
 
-def anchored_refinement(R, anchors, p, q, normals_p, normals_q, threshold: float, weights=None, angles=None,
+def anchored_refinement(R, anchors, p, q, normals_p, normals_q, threshold: float, weights, angles, normal_agreement,
                         prior: float = 1.0):
     """:func:`qreg3d.core.refine.anchored_refinement`, compiled (same arguments and returns).
 
     Args:
         R: (S, 3, 3) rotations; anchors: (S,) int correspondence of each hypothesis.
         p, q, normals_p, normals_q: (K, 3) matched points and unit normals (sign-free).
-        threshold: tau; weights: optional (K,); angles: degrees (None: ``refine.ANCHOR_ANGLES``); prior: as there.
+        threshold: tau; weights: (K,) or None; angles: degrees (``refine.ANCHOR_ANGLES``); normal_agreement: the
+            cosine two normals must reach (``refine.NORMAL_AGREEMENT``); prior: as there.
     Returns:
         R (S, 3, 3), t (S, 3) with ``t = q_a - R p_a``, support (S,).
     """
-    from ..refine import ANCHOR_ANGLES, NORMAL_AGREEMENT  # (refine imports this package: no cycle at import time)
-    angles = ANCHOR_ANGLES if angles is None else angles
     S, K = len(R), len(p)
     f64 = [np.ascontiguousarray(a, dtype=np.float64) for a in (p, q, normals_p, normals_q)]
     w_m = np.ones(K) if weights is None else np.ascontiguousarray(weights, dtype=np.float64)
     R_out, t_out, support = np.empty((S, 3, 3)), np.empty((S, 3)), np.empty(S)
     _modules().anchored(np.ascontiguousarray(R, dtype=np.float64), np.ascontiguousarray(anchors, dtype=np.int64),
                         *f64, w_m, float(threshold), np.sin(np.radians(np.asarray(angles, dtype=np.float64))),
-                        float(prior), float(NORMAL_AGREEMENT), R_out, t_out, support)
+                        float(prior), float(normal_agreement), R_out, t_out, support)
     return R_out, t_out, support
 
 
