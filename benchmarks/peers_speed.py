@@ -7,9 +7,10 @@ KISS-Matcher's own pipeline); plus the cold / warm start of a fresh process.
 
 Cases: (a) K = 5000 GT + outlier matches at 5 % on the shared 3DMatch pairs (2.5 cm, threshold 7.5 cm);
 (b) FPFH matches of those fragments voxelised at 5 cm, Open3D's normal signs, threshold 10 cm (SC2-PCR's protocol);
-(c) FPFH keypoint matches (0.3 m voxels) of the shared KITTI scans and the fast_gicp LiDAR pair, surfaces on the clouds as stored, default
-threshold; (d) raw scans (3DMatch 5 cm, LiDAR 0.3 m).  Each method's fastest of ``--repeat`` interleaved runs per
-case, wall clock; RR: rotation error < 15 deg and translation error < 0.3 m (3DMatch), < 5 deg and 0.6 m (KITTI).
+(c) FPFH keypoint matches (0.3 m voxels) of the shared KITTI scans and the fast_gicp LiDAR pair, surfaces on the
+clouds as stored, default threshold; (d) raw scans (3DMatch 5 cm, LiDAR 0.3 m).  Each method's fastest of
+``--repeat`` interleaved runs per case, wall clock; RR: rotation error < 15 deg and translation error < 0.3 m
+(3DMatch), < 5 deg and 0.6 m (LiDAR).
 """
 from __future__ import annotations
 
@@ -54,7 +55,7 @@ def cases(num_pairs):
 
 
 def lidar_scans():
-    """The shared KITTI scans and the fast_gicp outdoor pair, as stored: [(name, source, target, T source -> target)]."""
+    """The shared KITTI scans and the fast_gicp outdoor pair, as stored: [(name, source, target, T source->target)]."""
     out = [(pr.name, pr.source, pr.target, pr.transformation) for pr in load_kitti_scans(require_data("kitti"))]
     gicp = require_data("lidar_fast_gicp")
     return out + [("fast_gicp", read_points(gicp / "251371071.pcd"), read_points(gicp / "251370668.pcd"),
