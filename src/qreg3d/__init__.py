@@ -1,7 +1,8 @@
 """qreg3d: robust 3D point cloud registration from single quadric correspondences (Q-REG).
 
 The public face: :func:`register` (correspondences -> pose), :func:`register_clouds` (raw scans -> pose),
-:func:`read_points` (a point cloud file -> (N, 3) float64), :class:`RegistrationResult`, :func:`methods`.
+:func:`register_many` (many scans -> one frame), :func:`read_points` (a point cloud file -> (N, 3) float64),
+:class:`RegistrationResult`, :func:`methods`.
 
 Example::
 
@@ -21,17 +22,18 @@ import importlib
 
 from ._version import __version__
 
-__all__ = ["RegistrationResult", "read_points", "register", "register_clouds", "methods", "__version__"]
+__all__ = ["RegistrationResult", "read_points", "register", "register_clouds", "register_many", "methods",
+           "__version__"]
 
 # The public names load their modules on first use (PEP 562), so ``import qreg3d`` (and ``qreg3d --help``) does not
 # pay for scipy.spatial, the estimators and the readers (issue 21, start-up: docs/speed.md); the first ``register``
 # call imports them.
 _PUBLIC = {"RegistrationResult": "qreg3d.api", "register": "qreg3d.api", "register_clouds": "qreg3d.api",
-           "read_points": "qreg3d.data.io", "methods": "qreg3d.estimators"}
+           "read_points": "qreg3d.data.io", "methods": "qreg3d.estimators", "register_many": "qreg3d.multiway"}
 # Old module paths kept importable for one release (the package moved into core/, frontend/ and lab/).
 _MOVED = {"features": "qreg3d.features", "bench": "qreg3d.bench", "train": "qreg3d.train"}
-_SUBPACKAGES = ("api", "checks", "cli", "core", "data", "estimators", "frontend", "geometry", "lab", "preprocess",
-                "viewer", "torch_solver", "learned")
+_SUBPACKAGES = ("api", "checks", "cli", "core", "data", "estimators", "frontend", "geometry", "lab", "multiway",
+                "preprocess", "viewer", "torch_solver", "learned")
 
 
 def __getattr__(name: str):

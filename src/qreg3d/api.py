@@ -44,6 +44,9 @@ class RegistrationResult:
         covariance: (6, 6) ``sigma^2 information^-1`` (sigma^2: the residual variance), same order.
         tolerance: (degrees, translation) the question ``confidence`` answers: P(rotation error <= degrees and
             translation error <= translation).
+        correspondences: ``(p (K, 3), q (K, 3))`` float64, the matched coordinates the pose was fitted on
+            (source frame, target frame), in the order ``inliers`` indexes (``register_clouds``: its feature
+            matches); not part of ``to_dict``.
     """
 
     transformation: np.ndarray
@@ -62,6 +65,7 @@ class RegistrationResult:
     information: np.ndarray | None = None
     covariance: np.ndarray | None = None
     tolerance: tuple | None = None
+    correspondences: tuple | None = field(default=None, repr=False, compare=False)
 
     def __repr__(self) -> str:
         return (f"RegistrationResult(method={self.method!r}, fitness={self.fitness:.3f}, inliers={self.num_inliers}, "
@@ -89,7 +93,7 @@ class RegistrationResult:
 
 def register(source, target, correspondences, *, method: str = "qreg", scores=None,
              inlier_threshold: float | None = None, k: int = 50, seed: int = 0, tolerance=None,
-             **options) -> RegistrationResult:
+             refine: str | None = None, **options) -> RegistrationResult:
     """Rigid transform source -> target from putative correspondences.
 
     Args:
@@ -104,11 +108,13 @@ def register(source, target, correspondences, *, method: str = "qreg", scores=No
         k: neighbours per local surface fit.  seed: seed of randomised steps (results are reproducible).
         tolerance: (degrees, translation) within which a pose counts as right for ``confidence``; default
             (5, 2 x the inlier threshold) (:func:`qreg3d.core.verdict.default_tolerance`, docs/trust.md).
+        refine: None (the paper's pose) or "icp": point-to-plane ICP from it (:func:`qreg3d.icp.refine_pose`).
         **options: estimator options (see ``qreg3d.estimators.ESTIMATORS[method].Options``).
     Returns:
         RegistrationResult.
     """
     start = time.perf_counter()
+    _check_refine(refine)
     # 1. Check the input: the method and its options, the clouds, k, the matches, their scores, the threshold.
     estimator = get_estimator(method)
     opts = _options(estimator, method, options)
@@ -130,7 +136,9 @@ def register(source, target, correspondences, *, method: str = "qreg", scores=No
     # 4. Score it: inliers and their RMS residual under the pose, at the threshold.
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = est.R, est.t
-    r2 = squared_residuals(est.R, est.t, p, q)
+    if refine == "icp":  # 4b. the fine step (T in place); trust (step 5) stays that of the Q-REG pose it refines
+        _refine_icp(est, source, target, T, threshold)
+    r2 = squared_residuals(T[:3, :3], T[:3, 3], p, q)
     inliers = np.flatnonzero(r2 < threshold**2).astype(np.int64)
     # 5. Assess trust, the same way for every method: support test, surfaces' constraint, rival basin, mirror
     #    -> calibrated confidence (docs/trust.md); an estimator's own concern (est.message) makes it unreliable.
@@ -149,7 +157,26 @@ def register(source, target, correspondences, *, method: str = "qreg", scores=No
         num_hypotheses=est.num_hypotheses, timings=timings, method=method, inlier_threshold=threshold,
         reliable=verdict.reliable, confidence=verdict.confidence, message=message,
         diagnostics=dict(est.diagnostics, trust=verdict.evidence, uncertainty=unc.to_dict()),
-        information=unc.information, covariance=unc.covariance, tolerance=verdict.evidence["tolerance"])
+        information=unc.information, covariance=unc.covariance, tolerance=verdict.evidence["tolerance"],
+        correspondences=(p, q))
+
+
+def _check_refine(refine) -> None:
+    if refine not in (None, "icp"):
+        raise ValueError(f"refine must be None or 'icp', got {refine!r}")
+
+
+def _refine_icp(est, source, target, T, threshold) -> None:
+    """Refine T (4, 4, in place) by :func:`qreg3d.icp.refine_pose`; its fitness, RMSE and steps go to
+    ``est.diagnostics["icp"]``, its time to ``est.timings["icp"]``; inliers are then counted under the new T."""
+    from .icp import refine_pose
+
+    t0 = time.perf_counter()
+    out = refine_pose(source, target, T, threshold)
+    T[:] = out.transformation
+    est.diagnostics["icp"] = {"fitness": out.fitness, "inlier_rmse": out.inlier_rmse,
+                              "num_iterations": out.num_iterations}
+    est.timings["icp"] = time.perf_counter() - t0
 
 
 def _options(estimator, method: str, options: dict):

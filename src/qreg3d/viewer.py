@@ -44,22 +44,31 @@ def host_name(text: str) -> str:
     return text.strip("[]")
 
 
-def _resolve(host: str, port: int, timeout: float = 3.0) -> list:
-    """getaddrinfo in a thread, so that a slow resolver cannot hang the command; ValueError naming the host."""
+def _within(timeout: float, work, errors=(Exception,)):
+    """(``work()``, None) run in a daemon thread, or (None, why) when it raised one of ``errors`` or did not
+    return within ``timeout`` s: a resolver or server thread that hangs cannot hang the command."""
     out = {}
 
-    def work():
+    def run():
         try:
-            out["ok"] = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
-        except (OSError, UnicodeError, OverflowError) as e:
+            out["ok"] = work()
+        except errors as e:  # reported by the caller in one line
             out["err"] = e
-    t = threading.Thread(target=work, daemon=True)
-    t.start()
-    t.join(timeout)
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    thread.join(timeout)
     if "ok" in out:
-        return out["ok"]
-    why = out["err"] if "err" in out else f"no answer within {timeout:g} s"
-    raise ValueError(f"--host {host}: cannot resolve it ({why})")
+        return out["ok"], None
+    return None, out.get("err", f"no answer within {timeout:g} s")
+
+
+def _resolve(host: str, port: int, timeout: float = 3.0) -> list:
+    """getaddrinfo, at most ``timeout`` s; ValueError naming the host."""
+    addrs, why = _within(timeout, lambda: socket.getaddrinfo(host, port, type=socket.SOCK_STREAM),
+                         (OSError, UnicodeError, OverflowError))
+    if why is not None:
+        raise ValueError(f"--host {host}: cannot resolve it ({why})")
+    return addrs
 
 
 def check_address(host: str, port: int, allow_remote: bool = False) -> None:
@@ -90,22 +99,13 @@ def check_address(host: str, port: int, allow_remote: bool = False) -> None:
 
 
 def _start(viser, host: str, port: int, verbose: bool):
-    """``viser.ViserServer`` started in a thread and waited for at most START_TIMEOUT s: when its server thread
-    dies (a port it cannot bind) the constructor never returns."""
-    out = {}
-
-    def work():
-        try:
-            out["server"] = viser.ViserServer(host=host, port=port, label="qreg3d view", verbose=verbose)
-        except Exception as e:  # noqa: BLE001 - reported in one line below
-            out["err"] = e
-    t = threading.Thread(target=work, daemon=True)
-    t.start()
-    t.join(START_TIMEOUT)
-    if "server" in out:
-        return out["server"]
-    why = out.get("err", f"no answer within {START_TIMEOUT:g} s")
-    raise ValueError(f"--host {host} --port {port}: the viewer's server did not start ({why})")
+    """``viser.ViserServer``, waited for at most START_TIMEOUT s: when its server thread dies (a port it cannot
+    bind) the constructor never returns."""
+    server, why = _within(START_TIMEOUT, lambda: viser.ViserServer(host=host, port=port, label="qreg3d view",
+                                                                   verbose=verbose))
+    if why is not None:
+        raise ValueError(f"--host {host} --port {port}: the viewer's server did not start ({why})")
+    return server
 
 
 def _viser():
@@ -186,12 +186,9 @@ def prepare(source, target, *, correspondences=None, voxel_size=None, transforma
             m = match_clouds(source, target, voxel_size)
             matches = m.p, m.q
         return np.asarray(transformation, dtype=np.float64), matches
-    if matches is not None:
-        return api.register(source, target, matches, method=method), matches
-    # register_clouds' two steps, so that the lines are its matches in the order res.inliers indexes
-    m = match_clouds(source, target, voxel_size)
-    res = api.register(m.dense_source, m.dense_target, (m.p, m.q), method=method, scores=m.scores)
-    return res, (m.p, m.q)
+    res = (api.register(source, target, matches, method=method) if matches is not None
+           else api.register_clouds(source, target, voxel_size=voxel_size, method=method))
+    return res, res.correspondences  # the matches the pose was fitted on, in the order res.inliers indexes
 
 
 def serve(result, source, target, correspondences=None, *, host: str = "127.0.0.1", port: int = 8080,
@@ -204,7 +201,7 @@ def serve(result, source, target, correspondences=None, *, host: str = "127.0.0.
             (4, 4) source -> target matrix (then inliers are counted under it with ``inlier_threshold``).
         source: (N, 3) points, in the source frame.  target: (M, 3) points, in the target frame.
         correspondences: optional ``(p (K, 3), q (K, 3))`` match coordinates (source / target frame) in the
-            order ``result.inliers`` indexes; without them no lines are drawn.
+            order ``result.inliers`` indexes; default: ``result.correspondences`` (none for a bare matrix: no lines).
         host, port: where to listen (viser takes the next free port if ``port`` is busy; ``port=0``: any
             free port; ``server.get_port()`` says which).  block: serve until Ctrl-C, then stop the server;
             False: return at once (the server runs in a background thread; call ``server.stop()``).
@@ -218,6 +215,8 @@ def serve(result, source, target, correspondences=None, *, host: str = "127.0.0.
     check_address(host, port, allow_remote)
     source, target = as_points(source, "source"), as_points(target, "target")
     p = q = None
+    if correspondences is None:  # a RegistrationResult keeps the matches it was fitted on
+        correspondences = getattr(result, "correspondences", None)
     if correspondences is not None:
         p, q = correspondence_points(tuple(correspondences), source, target)
     if isinstance(result, np.ndarray) or isinstance(result, (list, tuple)):
@@ -295,5 +294,46 @@ def serve(result, source, target, correspondences=None, *, host: str = "127.0.0.
             server.stop()
     return server
 
-__all__ = ["COLOURS", "MAX_LINES", "MAX_POINTS", "PORT", "check_address", "host_name", "prepare", "serve",
-           "summary_markdown"]
+def scan_colours(n: int) -> np.ndarray:
+    """(n, 3) uint8 distinct colours, one per scan (evenly spaced hues)."""
+    import colorsys
+
+    return np.array([[round(255 * c) for c in colorsys.hsv_to_rgb(k / max(n, 1), 0.8, 0.95)] for k in range(n)],
+                    dtype=np.uint8)
+
+
+def serve_scans(clouds, poses, names=None, *, host: str = "127.0.0.1", port: int = 8080, block: bool = True,
+                max_points: int = MAX_POINTS, verbose: bool = True):
+    """Serve a merged model coloured per scan (``qreg3d view --poses``); returns the ``viser.ViserServer``.
+
+    clouds: list of (N_k, 3) scans, each in its own frame.  poses: list of (4, 4) scan -> common frame, or None
+    (an unregistered scan: not shown).  names: optional labels of the scans (default: their indices).
+    """
+    viser = _viser()
+    names = [str(k) for k in range(len(clouds))] if names is None else list(names)
+    colours, shown = scan_colours(len(clouds)), []
+    server = _start(viser, host, port, verbose)  # cannot hang on an address it cannot bind
+    for k, (cloud, T) in enumerate(zip(clouds, poses)):
+        if T is not None:
+            pts = transform_points(np.asarray(T, np.float64), _subsample(as_points(cloud, f"clouds[{k}]"), max_points))
+            size = 0.9 * max(median_spacing(pts), 1e-6)
+            shown.append((k, server.scene.add_point_cloud(f"/scan_{k}", pts.astype(np.float32), tuple(colours[k]),
+                                                          point_size=size, point_shading="flat")))
+    missing = [names[k] for k, T in enumerate(poses) if T is None]
+    server.gui.add_markdown(f"{len(shown)} of {len(clouds)} scans registered"
+                            + (f"; unregistered: {', '.join(missing)}" if missing else ""))
+    for k, handle in shown:
+        box = server.gui.add_checkbox(names[k], True)
+        box.on_update(lambda _, h=handle, b=box: setattr(h, "visible", b.value))
+    if block:
+        print(f"serving on http://{host}:{server.get_port()} (Ctrl-C to stop)", flush=True)
+        try:
+            while True:
+                time.sleep(1.0)
+        except KeyboardInterrupt:
+            server.stop()
+    return server
+
+
+__all__ = ["COLOURS", "MAX_LINES", "MAX_POINTS", "PORT", "check_address", "host_name", "prepare", "scan_colours",
+           "serve", "serve_scans", "summary_markdown"]
