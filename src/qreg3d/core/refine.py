@@ -15,7 +15,8 @@ from array_api_compat import array_namespace, device
 from scipy.spatial.transform import Rotation
 
 from ..geometry import cross_rows
-from .scoring import PoseResiduals, rotate_each, squared_residuals, truncated_cost
+from . import kernels
+from .scoring import rotate_each, squared_residuals, truncated_cost
 
 
 def kabsch(p, q, weights=None):
@@ -157,7 +158,9 @@ def _refit_shrinking(R, t, p, q, normals, w, threshold, multiplier, steps, inclu
     when fewer than 3 inliers remain.  Returns, per chain, the pose of lowest MSAC cost among its refits (and
     its start with ``include_start``; ties keep the earlier one)."""
     taus = np.geomspace(multiplier * threshold, threshold, steps)
-    residuals = PoseResiduals(p, q)  # one (S, 15) x (15, K) product per level
+    def residuals(R, t):  # compiled squared_residuals of S poses (PoseResiduals' numbers to ~1e-16 |p|^2)
+        return kernels.pose_residuals(R, t, p, q)
+
     r2 = residuals(R, t)
     cost = truncated_cost(r2, threshold, w)
     best = _Refits(R.copy(), t.copy(), (r2 < threshold**2) @ w, cost if include_start else np.full(len(R), np.inf),
@@ -179,7 +182,7 @@ def _refit_shrinking(R, t, p, q, normals, w, threshold, multiplier, steps, inclu
         cols = np.flatnonzero((wi > 0).any(axis=0))
         wc = wi[:, cols]
         R, t = kabsch(p[cols], q[cols], np.where(alive[:, None], wc, 1.0))
-        R, t = point_to_plane_step(R, t, p[cols], q[cols], normals[cols], wc)
+        R, t = kernels.point_to_plane_step(R, t, p[cols], q[cols], normals[cols], wc)  # = point_to_plane_step
         r2 = residuals(R, t)
         cost = truncated_cost(r2, threshold, w)
         # MSAC support: sum of min(r^2, tau^2), so chance inliers near tau weigh little
@@ -360,8 +363,8 @@ def multi_start_local_optimisation(R, t, support, best: int, p, q, normals, thre
     if (options.lo_anchored > 0 and anchors is not None and normals_p is not None
             and quick.support[int(np.argmin(quick.cost))] / w_max < options.lo_anchored_below):
         top = np.lexsort((np.arange(len(support)), -support))[:options.lo_anchored]
-        Ra, ta, sa = anchored_refinement(R[top], np.asarray(anchors)[top], p, q, normals_p, normals, threshold,
-                                         weights)
+        Ra, ta, sa = kernels.anchored_refinement(R[top], np.asarray(anchors)[top], p, q, normals_p, normals,  # =
+                                                 threshold, weights, ANCHOR_ANGLES, NORMAL_AGREEMENT)  # compiled
         more = top_distinct(Ra, ta, sa, int(np.lexsort((np.arange(len(sa)), -sa))[0]), options.lo_candidates,
                             threshold, centre)
         extra = _refit_shrinking(Ra[more], ta[more], p, q, normals, w, threshold, options.lo_threshold_multiplier,

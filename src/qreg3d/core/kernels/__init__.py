@@ -56,8 +56,18 @@ def _modules():
             if "numba" in sys.modules:  # ... or, if the caller imported it already, from its live config
                 sys.modules["numba"].config.CACHE_DIR = path
         _STATE["configured"] = True
-    from . import _surface
-    return _surface
+    from . import _anchored, _normals, _refine, _surface
+    return _Compiled(_surface.quadric_frames, _normals.pca_normals, _refine.point_to_plane,
+                     _refine.pose_residuals, _anchored.anchored)
+
+
+@dataclass(frozen=True)
+class _Compiled:
+    quadric_frames: object
+    pca_normals: object
+    point_to_plane: object
+    pose_residuals: object
+    anchored: object
 
 
 def warmup() -> float:
@@ -67,7 +77,12 @@ def warmup() -> float:
     t0 = time.perf_counter()
     _modules()
     cloud = np.random.default_rng(0).normal(size=(8, 3))
-    quadric_frames(cloud, np.tile(np.arange(8, dtype=np.int64), (2, 1)), cloud[:2].copy())
+    idx = np.tile(np.arange(8, dtype=np.int64), (2, 1))
+    quadric_frames(cloud, idx, cloud[:2].copy())
+    pca_normals(cloud, idx)
+    point_to_plane_step(np.eye(3)[None], np.zeros((1, 3)), cloud, cloud, cloud, np.ones((1, 8)))
+    pose_residuals(np.eye(3)[None], np.zeros((1, 3)), cloud, cloud)
+    anchored_refinement(np.eye(3)[None], np.zeros(1, np.int64), cloud, cloud, cloud, cloud, 1.0, None, (5.0,), 0.9)
     _STATE["warm"] = True
     return time.perf_counter() - t0
 
@@ -109,4 +124,73 @@ def quadric_frames(cloud: np.ndarray, idx: np.ndarray, centres: np.ndarray, ridg
     return out
 
 
-__all__ = ["KernelFrames", "cache_dir", "quadric_frames", "warmup"]
+def pca_normals(cloud: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """``surface.pca_frames(cloud[idx], ...).normals`` without gathering the patches.
+
+    Args:
+        cloud: (N, 3) float64 points.
+        idx: (U, k) int64 neighbour rows of ``cloud``.
+    Returns:
+        (U, 3) float64 unit normals (cloud frame; sign arbitrary, as the reference's).
+    """
+    idx = np.ascontiguousarray(idx, dtype=np.int64)
+    out = np.empty((len(idx), 3))
+    _modules().pca_normals(np.ascontiguousarray(cloud, dtype=np.float64), idx, out)
+    return out
+
+
+def point_to_plane_step(R, t, p, q, normals, weights, plane_weight: float = 4.0, iterations: int = 2):
+    """:func:`qreg3d.core.refine.point_to_plane_step` for S poses, compiled.
+
+    Args:
+        R: (S, 3, 3), t: (S, 3) poses source -> target.
+        p, q: (K, 3) matched points.
+        normals: (K, 3) target normals (sign irrelevant).
+        weights: (S, K) non-negative (0 leaves a match out).
+        plane_weight, iterations: as the reference's.
+    Returns:
+        R (S, 3, 3), t (S, 3) float64.
+    """
+    f64 = [np.ascontiguousarray(a, dtype=np.float64) for a in (R, t, p, q, normals, weights)]
+    R_out, t_out = np.empty_like(f64[0]), np.empty_like(f64[1])
+    _modules().point_to_plane(*f64, float(plane_weight), int(iterations), R_out, t_out)
+    return R_out, t_out
+
+
+def pose_residuals(R, t, p, q) -> np.ndarray:
+    """(S, K) float64 squared residuals ``|R_s p_i + t_s - q_i|^2``: ``scoring.squared_residuals`` for S poses.
+
+    Args:
+        R: (S, 3, 3), t: (S, 3) poses source -> target.
+        p, q: (K, 3) matched points.
+    """
+    R, t, p, q = (np.ascontiguousarray(a, dtype=np.float64) for a in (R, t, p, q))
+    out = np.empty((len(R), len(p)))
+    _modules().pose_residuals(R, t, p, q, out)
+    return out
+
+
+def anchored_refinement(R, anchors, p, q, normals_p, normals_q, threshold: float, weights, angles, normal_agreement,
+                        prior: float = 1.0):
+    """:func:`qreg3d.core.refine.anchored_refinement`, compiled (same arguments and returns).
+
+    Args:
+        R: (S, 3, 3) rotations; anchors: (S,) int correspondence of each hypothesis.
+        p, q, normals_p, normals_q: (K, 3) matched points and unit normals (sign-free).
+        threshold: tau; weights: (K,) or None; angles: degrees (``refine.ANCHOR_ANGLES``); normal_agreement: the
+            cosine two normals must reach (``refine.NORMAL_AGREEMENT``); prior: as there.
+    Returns:
+        R (S, 3, 3), t (S, 3) with ``t = q_a - R p_a``, support (S,).
+    """
+    S, K = len(R), len(p)
+    f64 = [np.ascontiguousarray(a, dtype=np.float64) for a in (p, q, normals_p, normals_q)]
+    w_m = np.ones(K) if weights is None else np.ascontiguousarray(weights, dtype=np.float64)
+    R_out, t_out, support = np.empty((S, 3, 3)), np.empty((S, 3)), np.empty(S)
+    _modules().anchored(np.ascontiguousarray(R, dtype=np.float64), np.ascontiguousarray(anchors, dtype=np.int64),
+                        *f64, w_m, float(threshold), np.sin(np.radians(np.asarray(angles, dtype=np.float64))),
+                        float(prior), float(normal_agreement), R_out, t_out, support)
+    return R_out, t_out, support
+
+
+__all__ = ["KernelFrames", "anchored_refinement", "cache_dir", "pca_normals", "point_to_plane_step", "pose_residuals",
+           "quadric_frames", "warmup"]
