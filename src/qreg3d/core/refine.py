@@ -149,15 +149,17 @@ class _Refits:
     r2: np.ndarray
 
 
-def _refit_shrinking(R, t, p, q, normals, w, threshold, multiplier, steps, include_start: bool) -> _Refits:
+def _refit_shrinking(R, t, p, q, normals, w, threshold, multiplier, steps, include_start: bool,
+                     residuals=None) -> _Refits:
     """Iterative re-fitting (step 1 of :func:`local_optimisation`) of S poses R (S, 3, 3), t (S, 3) at once.
 
     Each level refits, on the inliers of a threshold shrinking geometrically from ``multiplier * threshold`` to
     ``threshold``, Kabsch then point-to-plane Gauss-Newton (Tukey biweights on the last level); a chain stops
     when fewer than 3 inliers remain.  Returns, per chain, the pose of lowest MSAC cost among its refits (and
-    its start with ``include_start``; ties keep the earlier one)."""
+    its start with ``include_start``; ties keep the earlier one).  ``residuals``: (S, K) squared residuals of
+    poses (default :class:`PoseResiduals`; core/support.py's normal-gated ones for ``qreg:support=normals``)."""
     taus = np.geomspace(multiplier * threshold, threshold, steps)
-    residuals = PoseResiduals(p, q)  # one (S, 15) x (15, K) product per level
+    residuals = residuals or PoseResiduals(p, q)  # one (S, 15) x (15, K) product per level
     r2 = residuals(R, t)
     cost = truncated_cost(r2, threshold, w)
     best = _Refits(R.copy(), t.copy(), (r2 < threshold**2) @ w, cost if include_start else np.full(len(R), np.inf),
@@ -191,7 +193,7 @@ def _refit_shrinking(R, t, p, q, normals, w, threshold, multiplier, steps, inclu
 
 def local_optimisation(R, t, p, q, normals, threshold: float, weights=None, *, seed: int = 0,
                        inner_iterations: int = 10, threshold_multiplier: float = 3.0, steps: int = 4,
-                       sample_size: int = 12) -> LocalOptimisationResult:
+                       sample_size: int = 12, residuals=None) -> LocalOptimisationResult:
     """LO of Lebeda et al. (2012) around a best-so-far pose, scored like the exhaustive search.
 
     1. Iterative re-fitting: weighted least squares (Kabsch, then point-to-plane Gauss-Newton, Tukey
@@ -207,11 +209,14 @@ def local_optimisation(R, t, p, q, normals, threshold: float, weights=None, *, s
     Args:
         R (3, 3), t (3,): starting pose source -> target.  p, q: (K, 3) matched points.
         normals: (K, 3) target-side unit normals.  weights: optional (K,) match weights.
+        residuals: optional squared residuals of poses, as :func:`_refit_shrinking` takes.
     """
     rng = np.random.default_rng(seed)
     w = np.ones(len(p)) if weights is None else np.asarray(weights, dtype=np.float64)
-    fit = dict(p=p, q=q, normals=normals, w=w, threshold=threshold, multiplier=threshold_multiplier, steps=steps)
-    start_cost = float(truncated_cost(squared_residuals(R, t, p, q), threshold, w))
+    fit = dict(p=p, q=q, normals=normals, w=w, threshold=threshold, multiplier=threshold_multiplier, steps=steps,
+               residuals=residuals)
+    r2 = squared_residuals(R, t, p, q) if residuals is None else residuals(R[None], t[None])[0]
+    start_cost = float(truncated_cost(r2, threshold, w))
     best = _refit_shrinking(R[None], t[None], include_start=True, **fit)
     inliers = np.flatnonzero(best.r2[0] < threshold**2)
     if inner_iterations > 0 and len(inliers) > sample_size:
@@ -335,7 +340,7 @@ def anchored_refinement(R, anchors, p, q, normals_p, normals_q, threshold: float
 
 
 def multi_start_local_optimisation(R, t, support, best: int, p, q, normals, threshold: float, weights, options,
-                                   seed: int, anchors=None, normals_p=None):
+                                   seed: int, anchors=None, normals_p=None, residuals=None):
     """The LO stage of ``qreg`` (and of ``rl``, so the comparison isolates the hypothesis generator).
 
     A 1-point pose a few degrees off collects little support, often less than a wrong pose's chance
@@ -346,7 +351,8 @@ def multi_start_local_optimisation(R, t, support, best: int, p, q, normals, thre
     further starts (docs/quality.md).
     Args: R (H, 3, 3), t (H, 3), support (H,), best: index of the top hypothesis, p, q, normals (K, 3),
         options: :class:`LocalOptimisationOptions`; anchors: optional (H,) int correspondence of each
-        one-point hypothesis (t = q_a - R p_a); normals_p: optional (K, 3) source normals.
+        one-point hypothesis (t = q_a - R p_a); normals_p: optional (K, 3) source normals; residuals: optional
+        squared residuals of poses for every refit and cost (:func:`_refit_shrinking`).
     Returns: (LocalOptimisationResult, diagnostics dict).
     """
     if options.lo_anchor_pick not in ("msac", "normals"):
@@ -355,7 +361,7 @@ def multi_start_local_optimisation(R, t, support, best: int, p, q, normals, thre
     starts = top_distinct(R, t, support, best, options.lo_candidates, threshold, centre)
     w = np.ones(len(p)) if weights is None else np.asarray(weights, dtype=np.float64)
     quick = _refit_shrinking(R[starts], t[starts], p, q, normals, w, threshold, options.lo_threshold_multiplier,
-                             options.lo_steps, include_start=True)
+                             options.lo_steps, include_start=True, residuals=residuals)
     n_anchored, w_max = 0, max(float(w.max()), 1e-300)
     if (options.lo_anchored > 0 and anchors is not None and normals_p is not None
             and quick.support[int(np.argmin(quick.cost))] / w_max < options.lo_anchored_below):
@@ -365,7 +371,7 @@ def multi_start_local_optimisation(R, t, support, best: int, p, q, normals, thre
         more = top_distinct(Ra, ta, sa, int(np.lexsort((np.arange(len(sa)), -sa))[0]), options.lo_candidates,
                             threshold, centre)
         extra = _refit_shrinking(Ra[more], ta[more], p, q, normals, w, threshold, options.lo_threshold_multiplier,
-                                 options.lo_steps, include_start=True)
+                                 options.lo_steps, include_start=True, residuals=residuals)
         quick = _Refits(*(np.concatenate([getattr(quick, f), getattr(extra, f)])
                           for f in ("R", "t", "support", "cost", "r2")))
         n_anchored = len(more)
@@ -379,7 +385,7 @@ def multi_start_local_optimisation(R, t, support, best: int, p, q, normals, thre
     lo = local_optimisation(quick.R[pick], quick.t[pick], p, q, normals, threshold, weights, seed=seed,
                             inner_iterations=options.lo_inner_iterations,
                             threshold_multiplier=options.lo_threshold_multiplier, steps=options.lo_steps,
-                            sample_size=options.lo_sample_size)
+                            sample_size=options.lo_sample_size, residuals=residuals)
     return lo, {"lo_starts": len(quick.cost), "lo_anchored_starts": n_anchored, "lo_start_rank": pick,
                 "lo_support": lo.support}
 

@@ -118,7 +118,7 @@ def _count_block(h, c, thr2, w32, support, rows=None):
                        else mask[:n].astype(np.float32) @ w32)
 
 
-def _sequential_counts(h, c, thr2, w32, first: int, keep: int, z: float):
+def _sequential_counts(h, c, thr2, w32, first: int, keep: int, z: float, count=None):
     """Counts of H hypotheses on a growing prefix of the correspondences, dropping hopeless ones on the way.
 
     A race in the spirit of Chum & Matas' sequential test (R-RANSAC) and Nister's preemptive scoring: after
@@ -133,8 +133,9 @@ def _sequential_counts(h, c, thr2, w32, first: int, keep: int, z: float):
     support, seen = np.zeros(H), np.zeros(H, dtype=np.int64)
     scale = 1.0 if w32 is None else float(max(w32.max(), 1e-30))
     active, start, stop = np.arange(H), 0, min(first, K)
+    count = count or _count_block
     while True:
-        _count_block(h, np.ascontiguousarray(c[:, start:stop]), thr2, None if w32 is None else w32[start:stop],
+        count(h, np.ascontiguousarray(c[:, start:stop]), thr2, None if w32 is None else w32[start:stop],
                      support, None if len(active) == H else active)
         seen[active] = stop
         if stop >= K:

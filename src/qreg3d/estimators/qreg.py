@@ -13,6 +13,7 @@ from ..core.hypotheses import (PAIR_SIGNS, PROPER_SIGNS, consistent_spectra, dis
                           hypotheses_from_oriented_pairs, oriented_pair_consistency)
 from ..core.refine import LocalOptimisationOptions, multi_start_local_optimisation
 from ..core.scoring import Scores, score_hypotheses
+from ..core.support import NormalGatedResiduals, score_hypotheses_normals
 from ..core.surface import curvature_frames, fit_local_quadrics, local_frames, orient_axes_by_moments, pca_frames
 from .base import Estimate, Problem, options_with_defaults, timed
 
@@ -52,6 +53,12 @@ class QRegOptions(LocalOptimisationOptions):
             best one-point hypothesis) has less support than this (inliers; weights divided by their maximum);
             then the LO runs again from both kinds of hypotheses and the lower MSAC cost wins.  Above it the
             one-point search has found the pose and the pairs only cost time (docs/quality.md); ``inf``: always.
+        support: what counts as an inlier wherever support decides between poses (hypothesis scoring, the
+            local optimisation's inlier sets and MSAC costs, the two-point gate): "distance" (the paper's, section
+            3.3: residual below the threshold) or "normals" (also ``|n_q . R n_p| >= cos(support_angle)`` for
+            the two quadric normals; :mod:`qreg3d.core.support`, measured in benchmarks/thresholds.py,
+            docs/quality.md).
+        support_angle: degrees, the normal agreement of ``support="normals"``.
         lo_*: the local optimisation (:class:`qreg3d.core.refine.LocalOptimisationOptions`); ignored by ``q``.
     """
 
@@ -64,9 +71,12 @@ class QRegOptions(LocalOptimisationOptions):
     two_point_anchors: int = 512
     two_point_neighbours: int = 12
     two_point_below: float = 20.0
+    support: str = "distance"
+    support_angle: float = 30.0
 
 
 TWO_POINT_MODES = ("off", "neighbours", "anchors", "both")
+SUPPORT_MODES = ("distance", "normals")
 TWO_POINT_MIN_LENGTH = 4.0  # pair length in thresholds: d = p_j - p_i to a few degrees with ~1 cm noise
 TWO_POINT_ANGLE_TOL = 20.0  # degrees; most true near-planar matches' normals agree within it (docs/quality.md)
 TWO_POINT_QUERY = 256  # nearest matched points searched for the neighbours beyond the minimum length
@@ -141,6 +151,11 @@ class QReg:
             value = getattr(options, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
                 raise ValueError(f"{name} must be an integer >= 0, got {value!r}")
+        if options.support not in SUPPORT_MODES:
+            raise ValueError(f"support must be one of {', '.join(SUPPORT_MODES)}, got {options.support!r}")
+        angle = options.support_angle
+        if isinstance(angle, bool) or not isinstance(angle, (int, float, np.number)) or not 0 < angle <= 90:
+            raise ValueError(f"support_angle must be a number of degrees in (0, 90], got {angle!r}")
         below = options.two_point_below
         if isinstance(below, bool) or not isinstance(below, (int, float, np.number)) or not below >= 0:
             raise ValueError(f"two_point_below must be a number >= 0 (inf: always), got {below!r}")
@@ -175,9 +190,18 @@ class QReg:
                                                 fr.axes_p[valid], fr.axes_q[valid], signs)
 
         weights = problem.weights(options.use_scores)
+        cos_min = float(np.cos(np.radians(options.support_angle)))
+
+        def score(R, t):  # section 3.3's support; "normals": an inlier's quadric normals must agree (core/support)
+            if options.support == "normals":
+                return score_hypotheses_normals(R, t, problem.p, problem.q, fr.normals_p, fr.normals_q,
+                                                problem.threshold, weights, cos_min=cos_min,
+                                                sequential=options.scoring == "sequential", seed=problem.seed)
+            return score_hypotheses(R, t, problem.p, problem.q, problem.threshold, weights,
+                                    sequential=options.scoring == "sequential", seed=problem.seed)
+
         with timed(timings, "scoring"):  # section 3.3: support of every hypothesis, the best one
-            scores = score_hypotheses(R, t, problem.p, problem.q, problem.threshold, weights,
-                                      sequential=options.scoring == "sequential", seed=problem.seed)
+            scores = score(R, t)
             best_R, best_t = R[scores.best], t[scores.best]
         anchors = valid[corr]  # correspondence each hypothesis maps exactly (a two-point one: its first match)
         w_max = 1.0 if weights is None else max(float(np.max(weights)), 1e-300)
@@ -188,8 +212,7 @@ class QReg:
             diagnostics["two_point_hypotheses"] = len(R2)
             if not len(R2):
                 return R, t, anchors, scores
-            s2 = score_hypotheses(R2, t2, problem.p, problem.q, problem.threshold, weights,
-                                  sequential=options.scoring == "sequential", seed=problem.seed)
+            s2 = score(R2, t2)
             return (np.concatenate([R, R2]), np.concatenate([t, t2]), np.concatenate([anchors, pairs[:, 0]]),
                     merge_scores(scores, s2))
 
@@ -207,10 +230,13 @@ class QReg:
                            exactly_scored=int(scores.exact.sum()))
 
         if self.local_optimisation:
+            residuals = (NormalGatedResiduals(problem.p, problem.q, fr.normals_p, fr.normals_q, cos_min)
+                         if options.support == "normals" else None)  # the LO's inlier sets and costs alike
+
             def lo_from(R, t, anchors, scores):
                 return multi_start_local_optimisation(R, t, scores.support, scores.best, problem.p, problem.q,
                                                       fr.normals_q, problem.threshold, weights, options, problem.seed,
-                                                      anchors=anchors, normals_p=fr.normals_p)
+                                                      anchors=anchors, normals_p=fr.normals_p, residuals=residuals)
 
             with timed(timings, "local_optimisation"):  # section 3.3: LO from the best distinct hypotheses
                 lo, lo_diag = lo_from(R, t, anchors, scores)
@@ -282,6 +308,6 @@ def merge_scores(a: Scores, b: Scores) -> Scores:
     return Scores(support=np.concatenate([a.support, b.support]), best=len(a.support) + b.best if take_b else a.best,
                   best_cost=b.best_cost if take_b else a.best_cost, exact=np.concatenate([a.exact, b.exact]))
 
-__all__ = ["DEFAULT_SPECTRUM_TOL", "FIT_CHUNK", "FRAME_KINDS", "PatchFrames", "QReg", "QRegOptions",
+__all__ = ["DEFAULT_SPECTRUM_TOL", "FIT_CHUNK", "FRAME_KINDS", "PatchFrames", "QReg", "QRegOptions", "SUPPORT_MODES",
            "TWO_POINT_ANGLE_TOL", "TWO_POINT_CHUNK", "TWO_POINT_MIN_LENGTH", "TWO_POINT_MODES", "TWO_POINT_QUERY",
            "correspondence_frames", "merge_scores", "two_point_hypotheses"]

@@ -1,0 +1,129 @@
+"""Normal-consistent support (issue 22, docs/quality.md): an inlier counts only when its two quadric normals agree.
+
+The paper scores a pose by how many matches it moves within tau of their partner (section 3.3, "Inference").
+At 0.2 % inliers and tau = 10-15 cm a wrong pose collects more such chance inliers than the true pose's ~10.
+Q-REG has a local quadric at both ends of every match (section 3.1), so a pose also predicts each inlier's
+surface orientation: ``|n_q . R n_p| >= cos(angle)`` (sign-free: a near-planar patch's normal sign is fitting
+noise) holds for most true matches and for a fraction of chance ones only.  Here
+
+* :func:`score_hypotheses_normals` is :func:`qreg3d.core.scoring.score_hypotheses` with that extra test: the
+  residual and the normal dot product are both matrix products of per-hypothesis and per-match features
+  (``n_q^T R n_p = vec(R) . vec(n_q n_p^T)``), counted in the same sequential race;
+* :class:`NormalGatedResiduals` gives the local optimisation squared residuals in which a disagreeing match
+  sits at infinity, so its inlier sets, MSAC costs and reported support are all normal-consistent.
+
+Numpy inference code, like scoring.py.
+"""
+from __future__ import annotations
+
+from functools import partial
+
+import numpy as np
+
+from . import scoring
+from .scoring import PoseResiduals, Scores, truncated_cost
+
+__all__ = ["NormalGatedResiduals", "normal_agreement", "score_hypotheses_normals"]
+
+
+def _normal_columns(n_p, n_q, dtype=np.float64):
+    """(9, K) columns ``vec(n_q n_p^T)``: ``vec(R) . column_i = n_q_i . R n_p_i`` (row-major vec)."""
+    return np.ascontiguousarray((n_q[:, :, None] * n_p[:, None, :]).reshape(-1, 9).T, dtype=dtype)
+
+
+def normal_agreement(R, n_p, n_q, cos_min: float):
+    """(S, K) bool: ``|n_q_i . R_s n_p_i| >= cos_min`` for S rotations R (S, 3, 3) and unit normals (K, 3)."""
+    return np.abs(np.reshape(R, (-1, 9)) @ _normal_columns(n_p, n_q)) >= cos_min
+
+
+class NormalGatedResiduals:
+    """Squared residuals ``|R_s p_i + t_s - q_i|^2`` (S, K), ``inf`` where match i's normals disagree under R_s
+    (:func:`normal_agreement`): a drop-in for :class:`qreg3d.core.scoring.PoseResiduals` in the local
+    optimisation, so a disagreeing match is an outlier at every threshold and costs tau^2.
+
+    Args: p, q, n_p, n_q (K, 3) matched points and unit normals; cos_min: cosine of the agreement angle.
+    ``__call__(R (S, 3, 3), t (S, 3))`` -> (S, K) float64.
+    """
+
+    def __init__(self, p, q, n_p, n_q, cos_min: float):
+        self.residuals, self.columns, self.cos_min = PoseResiduals(p, q), _normal_columns(n_p, n_q), cos_min
+
+    def __call__(self, R, t):
+        r2 = self.residuals(R, t)
+        r2[np.abs(R.reshape(-1, 9) @ self.columns) < self.cos_min] = np.inf
+        return r2
+
+
+def _count_agreeing(h, c, thr2, w32, support, rows=None, *, cos_min):
+    """``scoring._count_block`` with the normal test: h (H, 26) = 17 residual + 9 rotation features, c (26, n);
+    an inlier counts when its float32 squared residual is below thr2 and ``|vec(R) . vec(n_q n_p^T)| >= cos_min``.
+    The normal dot products are formed only for the distance inliers (a fraction of a percent of the (H, n)
+    pairs at low inlier ratios), so the cost stays that of the distance count (docs/quality.md)."""
+    subset, rows = rows is not None, np.arange(len(h)) if rows is None else rows
+    K = c.shape[1]
+    step = max(1, min(len(rows), scoring.CHUNK_BYTES // (4 * max(K, 1))))
+    block, mask = np.empty((step, K), np.float32), np.empty((step, K), bool)
+    cr, cn = np.ascontiguousarray(c[:17]), np.ascontiguousarray(c[17:].T)  # (17, K), (K, 9)
+    for s in range(0, len(rows), step):
+        r = rows[s:s + step] if subset else slice(s, min(s + step, len(rows)))
+        hr = h[r]
+        n = len(hr)
+        np.matmul(hr[:, :17], cr, out=block[:n])
+        np.less(block[:n], thr2, out=mask[:n])
+        i, j = np.nonzero(mask[:n])
+        agree = np.abs(np.einsum("ij,ij->i", hr[i, 17:], cn[j])) >= cos_min
+        support[r] += np.bincount(i, weights=agree if w32 is None else agree * w32[j], minlength=n)
+
+
+def score_hypotheses_normals(R, t, p, q, n_p, n_q, threshold: float, weights=None, *, cos_min: float,
+                             sequential: bool = False, seed: int = 0) -> Scores:
+    """Normal-consistent support of H hypotheses on K correspondences; deterministic.
+
+    As :func:`qreg3d.core.scoring.score_hypotheses` (same sequential race, same float64 re-score of the top
+    candidates, ties broken by the truncated cost, then by index), but a match within ``threshold`` is an inlier
+    only when ``|n_q . R n_p| >= cos_min``, and a disagreeing match costs tau^2 in the truncated cost.
+
+    Args:
+        R: (H, 3, 3), t: (H, 3) poses source -> target.  p, q: (K, 3) matched points.
+        n_p, n_q: (K, 3) unit normals at p (source frame) and q (target frame), signs irrelevant.
+        threshold: inlier distance tau.  weights: optional (K,) non-negative match weights.
+        cos_min: cosine of the largest angle between ``R n_p`` and ``n_q`` (sign-free) of an inlier.
+    Returns:
+        :class:`qreg3d.core.scoring.Scores` of the normal-consistent support.
+
+    Example:
+        >>> import numpy as np
+        >>> p = np.random.default_rng(0).normal(size=(50, 3)); n = np.tile([0.0, 0.0, 1.0], (50, 1))
+        >>> s = score_hypotheses_normals(np.eye(3)[None], np.zeros((1, 3)), p, p, n, n, 0.1, cos_min=0.9)
+        >>> float(s.support[0])
+        50.0
+    """
+    R, t, p, q, n_p, n_q = (np.asarray(a, dtype=np.float64) for a in (R, t, p, q, n_p, n_q))
+    H, K = len(R), len(p)
+    if H == 0:
+        raise ValueError("no hypotheses to score")
+    h, c = scoring._features(R, t, p, q)
+    h = np.concatenate([h, R.reshape(-1, 9).astype(np.float32)], axis=1)
+    c = np.concatenate([c, _normal_columns(n_p, n_q, np.float32)], axis=0)
+    thr2, w32 = np.float32(threshold**2), None if weights is None else np.asarray(weights, dtype=np.float32)
+    count = partial(_count_agreeing, cos_min=np.float32(cos_min))
+    if sequential and K > 2 * scoring.SEQUENTIAL_FIRST and H > scoring.SEQUENTIAL_KEEP:
+        order = np.random.default_rng(seed).permutation(K)
+        support, seen = scoring._sequential_counts(h, c[:, order], thr2, None if w32 is None else w32[order],
+                                                   scoring.SEQUENTIAL_FIRST, scoring.SEQUENTIAL_KEEP,
+                                                   scoring.SEQUENTIAL_Z, count=count)
+        exact = seen == K
+        support[~exact] *= K / seen[~exact]
+    else:
+        support, exact = np.zeros(H), np.ones(H, dtype=bool)
+        count(h, c, thr2, w32, support)
+    # exact float64 re-score of the top candidates (as score_hypotheses: no choice hangs on float32 rounding)
+    slack = 1.0 if weights is None else 1e-3 * support[exact].max() + 1e-6
+    top = np.flatnonzero(exact & (support >= support[exact].max() - slack))[:256]
+    wd = None if weights is None else np.asarray(weights, dtype=np.float64)
+    r2 = NormalGatedResiduals(p, q, n_p, n_q, cos_min)(R[top], t[top])
+    inl = r2 < threshold**2
+    support[top] = inl.sum(axis=1).astype(np.float64) if wd is None else inl @ wd
+    cost = truncated_cost(r2, threshold, wd)
+    pick = np.lexsort((top, cost, -support[top]))[0]  # last key is primary
+    return Scores(support=support, best=int(top[pick]), best_cost=float(cost[pick]), exact=exact)
