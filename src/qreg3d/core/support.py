@@ -54,11 +54,12 @@ class NormalGatedResiduals:
         return r2
 
 
-def _count_agreeing(h, c, thr2, w32, support, rows=None, *, cos_min):
+def _count_agreeing(h, c, thr2, w32, support, rows=None, *, cos_min, msac=False):
     """``scoring._count_block`` with the normal test: h (H, 26) = 17 residual + 9 rotation features, c (26, n);
     an inlier counts when its float32 squared residual is below thr2 and ``|vec(R) . vec(n_q n_p^T)| >= cos_min``.
     The normal dot products are formed only for the distance inliers (a fraction of a percent of the (H, n)
-    pairs at low inlier ratios), so the cost stays that of the distance count (docs/quality.md)."""
+    pairs at low inlier ratios), so the cost stays that of the distance count (docs/quality.md).  ``msac``: an
+    inlier counts ``1 - r^2 / tau^2`` (MSAC's weight: a true inlier near 1, a chance one ~0.4 on average)."""
     subset, rows = rows is not None, np.arange(len(h)) if rows is None else rows
     K = c.shape[1]
     step = max(1, min(len(rows), scoring.CHUNK_BYTES // (4 * max(K, 1))))
@@ -72,11 +73,13 @@ def _count_agreeing(h, c, thr2, w32, support, rows=None, *, cos_min):
         np.less(block[:n], thr2, out=mask[:n])
         i, j = np.nonzero(mask[:n])
         agree = np.abs(np.einsum("ij,ij->i", hr[i, 17:], cn[j])) >= cos_min
+        if msac:
+            agree = agree * (1 - block[i, j] / thr2)
         support[r] += np.bincount(i, weights=agree if w32 is None else agree * w32[j], minlength=n)
 
 
 def score_hypotheses_normals(R, t, p, q, n_p, n_q, threshold: float, weights=None, *, cos_min: float,
-                             sequential: bool = False, seed: int = 0) -> Scores:
+                             msac: bool = False, sequential: bool = False, seed: int = 0) -> Scores:
     """Normal-consistent support of H hypotheses on K correspondences; deterministic.
 
     As :func:`qreg3d.core.scoring.score_hypotheses` (same sequential race, same float64 re-score of the top
@@ -88,6 +91,7 @@ def score_hypotheses_normals(R, t, p, q, n_p, n_q, threshold: float, weights=Non
         n_p, n_q: (K, 3) unit normals at p (source frame) and q (target frame), signs irrelevant.
         threshold: inlier distance tau.  weights: optional (K,) non-negative match weights.
         cos_min: cosine of the largest angle between ``R n_p`` and ``n_q`` (sign-free) of an inlier.
+        msac: each inlier counts ``1 - r^2 / tau^2`` instead of 1 (support = number of inliers - MSAC cost).
     Returns:
         :class:`qreg3d.core.scoring.Scores` of the normal-consistent support.
 
@@ -106,7 +110,7 @@ def score_hypotheses_normals(R, t, p, q, n_p, n_q, threshold: float, weights=Non
     h = np.concatenate([h, R.reshape(-1, 9).astype(np.float32)], axis=1)
     c = np.concatenate([c, _normal_columns(n_p, n_q, np.float32)], axis=0)
     thr2, w32 = np.float32(threshold**2), None if weights is None else np.asarray(weights, dtype=np.float32)
-    count = partial(_count_agreeing, cos_min=np.float32(cos_min))
+    count = partial(_count_agreeing, cos_min=np.float32(cos_min), msac=msac)
     if sequential and K > 2 * scoring.SEQUENTIAL_FIRST and H > scoring.SEQUENTIAL_KEEP:
         order = np.random.default_rng(seed).permutation(K)
         support, seen = scoring._sequential_counts(h, c[:, order], thr2, None if w32 is None else w32[order],
@@ -122,8 +126,8 @@ def score_hypotheses_normals(R, t, p, q, n_p, n_q, threshold: float, weights=Non
     top = np.flatnonzero(exact & (support >= support[exact].max() - slack))[:256]
     wd = None if weights is None else np.asarray(weights, dtype=np.float64)
     r2 = NormalGatedResiduals(p, q, n_p, n_q, cos_min)(R[top], t[top])
-    inl = r2 < threshold**2
-    support[top] = inl.sum(axis=1).astype(np.float64) if wd is None else inl @ wd
+    inl = np.where(r2 < threshold**2, 1 - r2 / threshold**2 if msac else 1.0, 0.0)
+    support[top] = inl.sum(axis=1) if wd is None else inl @ wd
     cost = truncated_cost(r2, threshold, wd)
     pick = np.lexsort((top, cost, -support[top]))[0]  # last key is primary
     return Scores(support=support, best=int(top[pick]), best_cost=float(cost[pick]), exact=exact)

@@ -57,7 +57,7 @@ class QRegOptions(LocalOptimisationOptions):
             local optimisation's inlier sets and MSAC costs, the two-point gate): "distance" (the paper's, section
             3.3: residual below the threshold) or "normals" (also ``|n_q . R n_p| >= cos(support_angle)`` for
             the two quadric normals; :mod:`qreg3d.core.support`, measured in benchmarks/thresholds.py,
-            docs/quality.md).
+            docs/quality.md) or "normals-msac" (as "normals", each hypothesis inlier counting ``1 - r^2/tau^2``).
         support_angle: degrees, the normal agreement of ``support="normals"``.
         lo_*: the local optimisation (:class:`qreg3d.core.refine.LocalOptimisationOptions`); ignored by ``q``.
     """
@@ -76,7 +76,7 @@ class QRegOptions(LocalOptimisationOptions):
 
 
 TWO_POINT_MODES = ("off", "neighbours", "anchors", "both")
-SUPPORT_MODES = ("distance", "normals")
+SUPPORT_MODES = ("distance", "normals", "normals-msac")
 TWO_POINT_MIN_LENGTH = 4.0  # pair length in thresholds: d = p_j - p_i to a few degrees with ~1 cm noise
 TWO_POINT_ANGLE_TOL = 20.0  # degrees; most true near-planar matches' normals agree within it (docs/quality.md)
 TWO_POINT_QUERY = 256  # nearest matched points searched for the neighbours beyond the minimum length
@@ -193,9 +193,10 @@ class QReg:
         cos_min = float(np.cos(np.radians(options.support_angle)))
 
         def score(R, t):  # section 3.3's support; "normals": an inlier's quadric normals must agree (core/support)
-            if options.support == "normals":
+            if options.support != "distance":
                 return score_hypotheses_normals(R, t, problem.p, problem.q, fr.normals_p, fr.normals_q,
                                                 problem.threshold, weights, cos_min=cos_min,
+                                                msac=options.support == "normals-msac",
                                                 sequential=options.scoring == "sequential", seed=problem.seed)
             return score_hypotheses(R, t, problem.p, problem.q, problem.threshold, weights,
                                     sequential=options.scoring == "sequential", seed=problem.seed)
@@ -231,7 +232,7 @@ class QReg:
 
         if self.local_optimisation:
             residuals = (NormalGatedResiduals(problem.p, problem.q, fr.normals_p, fr.normals_q, cos_min)
-                         if options.support == "normals" else None)  # the LO's inlier sets and costs alike
+                         if options.support != "distance" else None)  # the LO's inlier sets and costs alike
 
             def lo_from(R, t, anchors, scores):
                 return multi_start_local_optimisation(R, t, scores.support, scores.best, problem.p, problem.q,

@@ -1,0 +1,87 @@
+"""Normal-consistent support (core/support.py, qreg's ``support`` option; issue 22)."""
+import numpy as np
+import pytest
+from helpers import random_rotation
+
+import qreg3d
+from qreg3d.core.scoring import PoseResiduals, score_hypotheses
+from qreg3d.core.support import NormalGatedResiduals, normal_agreement, score_hypotheses_normals
+from qreg3d.data.synthetic import correspondences_from_ground_truth, scan_pair
+from qreg3d.lab.metrics import rotation_error
+
+
+def problem(rng, K=1500, H=200):
+    """Matches (half exact under R, t), unit normals consistent under R for every match, H poses (the true first)."""
+    R, t = random_rotation(rng), rng.normal(size=3)
+    p = rng.uniform(-1, 1, (K, 3))
+    q = p @ R.T + t
+    q[K // 2:] = rng.uniform(-1, 1, (K - K // 2, 3)) @ R.T + t + 5.0  # outliers: 5 units off
+    n_p = rng.normal(size=(K, 3))
+    n_p /= np.linalg.norm(n_p, axis=1, keepdims=True)
+    Rs = np.stack([R] + [random_rotation(rng) for _ in range(H - 1)])
+    ts = np.concatenate([t[None], rng.normal(size=(H - 1, 3))])
+    return Rs, ts, p, q, n_p, (n_p @ R.T) * rng.choice([-1.0, 1.0], (K, 1))
+
+
+@pytest.mark.parametrize("sequential", [False, True])
+def test_agreeing_normals_give_the_distance_support(sequential):
+    rng = np.random.default_rng(0)
+    R, t, p, q, n_p, _ = problem(rng)
+    # normals that agree under every pose: n_q = R_h n_p cannot hold for all h, but cos_min = 0 accepts all
+    a = score_hypotheses(R, t, p, q, 0.05, sequential=sequential, seed=1)
+    b = score_hypotheses_normals(R, t, p, q, n_p, n_p, 0.05, cos_min=0.0, sequential=sequential, seed=1)
+    np.testing.assert_array_equal(a.support, b.support)
+    assert a.best == b.best == 0
+
+
+def test_disagreeing_inliers_do_not_count():
+    rng = np.random.default_rng(1)
+    R, t, p, q, n_p, n_q = problem(rng)
+    K = len(p)
+    good = score_hypotheses_normals(R, t, p, q, n_p, n_q, 0.05, cos_min=np.cos(np.radians(30)))
+    assert good.best == 0 and good.support[0] == K // 2
+    flipped = n_q.copy()
+    flipped[: K // 4] = np.cross(n_q[: K // 4], rng.normal(size=(K // 4, 3)))  # perpendicular: 90 deg off
+    flipped /= np.linalg.norm(flipped, axis=1, keepdims=True)
+    bad = score_hypotheses_normals(R, t, p, q, n_p, flipped, 0.05, cos_min=np.cos(np.radians(30)))
+    assert bad.support[0] == K // 2 - K // 4
+    msac = score_hypotheses_normals(R, t, p, q, n_p, n_q, 0.05, cos_min=np.cos(np.radians(30)), msac=True)
+    assert msac.support[0] == pytest.approx(K // 2)  # exact inliers: weight 1 each
+
+
+def test_gated_residuals():
+    rng = np.random.default_rng(2)
+    R, t, p, q, n_p, n_q = problem(rng, K=100, H=3)
+    r2 = NormalGatedResiduals(p, q, n_p, n_q, np.cos(np.radians(30)))(R, t)
+    agree = normal_agreement(R, n_p, n_q, np.cos(np.radians(30)))
+    assert agree[0].all()
+    np.testing.assert_array_equal(np.isinf(r2), ~agree)
+    np.testing.assert_allclose(r2[agree], PoseResiduals(p, q)(R, t)[agree])
+
+
+@pytest.fixture(scope="module")
+def room():
+    pair = scan_pair("room", overlap=0.6, seed=0, resolution=(160, 120))
+    corr, _ = correspondences_from_ground_truth(pair.source, pair.target, pair.transformation, 1000, 0.05)
+    return pair, corr
+
+
+@pytest.mark.parametrize("support", ["distance", "normals", "normals-msac"])
+def test_qreg_registers_with_each_support(room, support):
+    pair, corr = room
+    res = qreg3d.register(pair.source, pair.target, corr, method="qreg", support=support)
+    assert rotation_error(res.rotation, pair.transformation[:3, :3]) < 2.0
+    assert np.linalg.norm(res.translation - pair.transformation[:3, 3]) < 0.05
+    again = qreg3d.register(pair.source, pair.target, corr, method="qreg", support=support)
+    np.testing.assert_array_equal(res.transformation, again.transformation)
+
+
+def test_bad_support_options_name_the_problem():
+    x = np.random.default_rng(0).normal(size=(200, 3))
+    c = np.c_[np.arange(50), np.arange(50)]
+    for opt, what in ((dict(support="frames"), "support must be one of"),
+                      (dict(support_angle=0.0), "support_angle must be"),
+                      (dict(support_angle=float("nan")), "support_angle must be"),
+                      (dict(support_angle=120.0), "support_angle must be")):
+        with pytest.raises(ValueError, match=what):
+            qreg3d.register(x, x, c, method="qreg", **opt)
