@@ -2,6 +2,7 @@
 with (``qreg``, the paper's QL) or without (``q``) the local optimisation of section 3.3."""
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -13,7 +14,7 @@ from ..core.hypotheses import (PAIR_SIGNS, PROPER_SIGNS, consistent_spectra, dis
                           hypotheses_from_oriented_pairs, oriented_pair_consistency)
 from ..core.refine import LocalOptimisationOptions, multi_start_local_optimisation
 from ..core.scoring import Scores, score_hypotheses
-from ..core.support import NormalGatedResiduals, score_hypotheses_normals
+from ..core.support import NormalGatedResiduals, distance_polish, score_hypotheses_normals
 from ..core.surface import curvature_frames, fit_local_quadrics, local_frames, orient_axes_by_moments, pca_frames
 from .base import Estimate, Problem, options_with_defaults, timed
 
@@ -57,8 +58,14 @@ class QRegOptions(LocalOptimisationOptions):
             local optimisation's inlier sets and MSAC costs, the two-point gate): "distance" (the paper's, section
             3.3: residual below the threshold) or "normals" (also ``|n_q . R n_p| >= cos(support_angle)`` for
             the two quadric normals; :mod:`qreg3d.core.support`, measured in benchmarks/thresholds.py,
-            docs/quality.md) or "normals-msac" (as "normals", each hypothesis inlier counting ``1 - r^2/tau^2``).
+            docs/quality.md) or "normals-profile" (as "normals", and every support and cost is the support profile over
+            tau, tau / 2, tau / 4: :func:`qreg3d.core.support.profile_cost`).
         support_angle: degrees, the normal agreement of ``support="normals"``.
+        support_gate_share: with normal support, ``two_point_below`` and ``lo_anchored_below`` are multiplied
+            by this (the share of true inliers whose normals pass the test, docs/quality.md), so the gates fire
+            at the same inlier ratios as with distance support.
+        support_polish: with normal support, refit the final pose on all its distance inliers, kept when its
+            normal-gated cost is no higher (:func:`qreg3d.core.support.distance_polish`).
         lo_*: the local optimisation (:class:`qreg3d.core.refine.LocalOptimisationOptions`); ignored by ``q``.
     """
 
@@ -73,10 +80,12 @@ class QRegOptions(LocalOptimisationOptions):
     two_point_below: float = 20.0
     support: str = "distance"
     support_angle: float = 30.0
+    support_gate_share: float = 0.65
+    support_polish: bool = True
 
 
 TWO_POINT_MODES = ("off", "neighbours", "anchors", "both")
-SUPPORT_MODES = ("distance", "normals", "normals-msac")
+SUPPORT_MODES = ("distance", "normals", "normals-profile")
 TWO_POINT_MIN_LENGTH = 4.0  # pair length in thresholds: d = p_j - p_i to a few degrees with ~1 cm noise
 TWO_POINT_ANGLE_TOL = 20.0  # degrees; most true near-planar matches' normals agree within it (docs/quality.md)
 TWO_POINT_QUERY = 256  # nearest matched points searched for the neighbours beyond the minimum length
@@ -196,7 +205,7 @@ class QReg:
             if options.support != "distance":
                 return score_hypotheses_normals(R, t, problem.p, problem.q, fr.normals_p, fr.normals_q,
                                                 problem.threshold, weights, cos_min=cos_min,
-                                                msac=options.support == "normals-msac",
+                                                profile=options.support == "normals-profile",
                                                 sequential=options.scoring == "sequential", seed=problem.seed)
             return score_hypotheses(R, t, problem.p, problem.q, problem.threshold, weights,
                                     sequential=options.scoring == "sequential", seed=problem.seed)
@@ -231,17 +240,23 @@ class QReg:
                            exactly_scored=int(scores.exact.sum()))
 
         if self.local_optimisation:
-            residuals = (NormalGatedResiduals(problem.p, problem.q, fr.normals_p, fr.normals_q, cos_min)
+            residuals = (NormalGatedResiduals(problem.p, problem.q, fr.normals_p, fr.normals_q, cos_min,
+                                              problem.threshold if options.support == "normals-profile" else None)
                          if options.support != "distance" else None)  # the LO's inlier sets and costs alike
+            # the gates count normal-consistent inliers then: scaled by the share of true ones that pass
+            gate_share = 1.0 if options.support == "distance" else options.support_gate_share
+            lo_options = options if gate_share == 1.0 else dataclasses.replace(
+                options, lo_anchored_below=options.lo_anchored_below * gate_share)
 
             def lo_from(R, t, anchors, scores):
                 return multi_start_local_optimisation(R, t, scores.support, scores.best, problem.p, problem.q,
-                                                      fr.normals_q, problem.threshold, weights, options, problem.seed,
-                                                      anchors=anchors, normals_p=fr.normals_p, residuals=residuals)
+                                                      fr.normals_q, problem.threshold, weights, lo_options,
+                                                      problem.seed, anchors=anchors, normals_p=fr.normals_p,
+                                                      residuals=residuals)
 
             with timed(timings, "local_optimisation"):  # section 3.3: LO from the best distinct hypotheses
                 lo, lo_diag = lo_from(R, t, anchors, scores)
-            if two_point and lo.support / w_max < options.two_point_below:
+            if two_point and lo.support / w_max < options.two_point_below * gate_share:
                 with timed(timings, "two_point"):  # the LO again, its starts now from both kinds of hypotheses
                     R, t, anchors, scores = with_two_point(R, t, anchors, scores)
                     lo2, lo2_diag = lo_from(R, t, anchors, scores)
@@ -250,6 +265,10 @@ class QReg:
                         lo, lo_diag = lo2, lo2_diag
             best_R, best_t = lo.R, lo.t
             diagnostics.update(lo_diag)
+            if options.support != "distance" and options.support_polish:
+                best_R, best_t, diagnostics["support_polished"] = distance_polish(
+                    best_R, best_t, problem.p, problem.q, fr.normals_p, fr.normals_q, problem.threshold, weights,
+                    cos_min=cos_min, profile=options.support == "normals-profile")
         # The strongest hypothesis that disagrees with the final pose estimates what a wrong pose reaches by
         # chance on this input; api.register turns the margin into the calibrated confidence.
         with timed(timings, "runner_up"):
