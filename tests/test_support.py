@@ -45,8 +45,8 @@ def test_disagreeing_inliers_do_not_count():
     flipped /= np.linalg.norm(flipped, axis=1, keepdims=True)
     bad = score_hypotheses_normals(R, t, p, q, n_p, flipped, 0.05, cos_min=np.cos(np.radians(30)))
     assert bad.support[0] == K // 2 - K // 4
-    msac = score_hypotheses_normals(R, t, p, q, n_p, n_q, 0.05, cos_min=np.cos(np.radians(30)), msac=True)
-    assert msac.support[0] == pytest.approx(K // 2)  # exact inliers: weight 1 each
+    prof = score_hypotheses_normals(R, t, p, q, n_p, n_q, 0.05, cos_min=np.cos(np.radians(30)), profile=True)
+    assert prof.support[0] == pytest.approx(K // 2)  # exact inliers: weight 1 each
 
 
 def test_gated_residuals():
@@ -66,7 +66,7 @@ def room():
     return pair, corr
 
 
-@pytest.mark.parametrize("support", ["distance", "normals", "normals-msac"])
+@pytest.mark.parametrize("support", ["distance", "normals", "normals-profile"])
 def test_qreg_registers_with_each_support(room, support):
     pair, corr = room
     res = qreg3d.register(pair.source, pair.target, corr, method="qreg", support=support)
@@ -85,3 +85,12 @@ def test_bad_support_options_name_the_problem():
                       (dict(support_angle=120.0), "support_angle must be")):
         with pytest.raises(ValueError, match=what):
             qreg3d.register(x, x, c, method="qreg", **opt)
+
+
+def test_profile_cost_is_monotone_and_one_at_tau():
+    from qreg3d.core.support import profile_cost
+
+    x = np.linspace(0, 2, 201)
+    c = profile_cost(x)
+    assert c[0] == 0 and np.all(np.diff(c) >= 0) and np.all(c[x >= 1] == 1)
+    assert profile_cost(np.array(1 / 16)) == pytest.approx((1 / 16 + 1 / 4 + 1) / 3)
