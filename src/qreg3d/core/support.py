@@ -131,12 +131,20 @@ def score_hypotheses_normals(R, t, p, q, n_p, n_q, threshold: float, weights=Non
     thr2, w32 = np.float32(threshold**2), None if weights is None else np.asarray(weights, dtype=np.float32)
     count = partial(_count_agreeing, cos_min=np.float32(cos_min), profile=profile)
     if sequential and K > 2 * scoring.SEQUENTIAL_FIRST and H > scoring.SEQUENTIAL_KEEP:
+        # the race runs on normal-consistent counts: profile weights (~0.2 per chance inlier) shrink the counts
+        # and with them the drop test's power (4 s instead of 0.5 s at 5 % inliers); the survivors are then
+        # counted with the profile on all K
         order = np.random.default_rng(seed).permutation(K)
         support, seen = scoring._sequential_counts(h, c[:, order], thr2, None if w32 is None else w32[order],
                                                    scoring.SEQUENTIAL_FIRST, scoring.SEQUENTIAL_KEEP,
-                                                   scoring.SEQUENTIAL_Z, count=count)
+                                                   scoring.SEQUENTIAL_Z,
+                                                   count=partial(_count_agreeing, cos_min=np.float32(cos_min)))
         exact = seen == K
         support[~exact] *= K / seen[~exact]
+        if profile:
+            rows = np.flatnonzero(exact)
+            support[rows] = 0.0
+            count(h, c, thr2, w32, support, rows)
     else:
         support, exact = np.zeros(H), np.ones(H, dtype=bool)
         count(h, c, thr2, w32, support)
