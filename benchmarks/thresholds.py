@@ -96,7 +96,7 @@ def tables(records, specs, thresholds) -> str:
     for r in records:
         by.setdefault((r["setting"], r["threshold"]), {}).setdefault(r["method"], {})[r["pair"]] = r
     labels = [s.label for s in specs]
-    header = ["correspondences", "tau cm"] + [f"RR % {m}" for m in labels] + [f"median ms {m}" for m in labels]
+    header = ["correspondences", "tau cm", "pairs"] + [f"RR % {m}" for m in labels] + [f"median ms {m}" for m in labels]
     header += [f"time / first ({m})" for m in labels[1:]] + [f"lost / gained vs first ({m})" for m in labels[1:]]
     rows = []
     settings = sorted({k[0] for k in by}, key=lambda s: (s.startswith("fpfh"), -float(s.split()[-1][:-1])
@@ -106,6 +106,8 @@ def tables(records, specs, thresholds) -> str:
             cell = by.get((setting, tau))
             if not cell or any(m not in cell for m in labels):
                 continue
+            common = set.intersection(*(set(cell[m]) for m in labels))  # pairs every method has run
+            cell = {m: {n: r for n, r in cell[m].items() if n in common} for m in labels}
             base = cell[labels[0]]
             rr = [100 * np.mean([r["success"] for r in cell[m].values()]) for m in labels]
             med = [1000 * np.median([r["time"] for r in cell[m].values()]) for m in labels]
@@ -115,7 +117,7 @@ def tables(records, specs, thresholds) -> str:
                 lost = sum(base[n]["success"] and not cell[m][n]["success"] for n in base)
                 won = sum(cell[m][n]["success"] and not base[n]["success"] for n in base)
                 changes.append(f"{lost} / {won}")
-            rows.append([setting, f"{100 * tau:g}"] + [f"{v:.1f}" for v in rr] + [f"{v:.0f}" for v in med]
+            rows.append([setting, f"{100 * tau:g}", len(common)] + [f"{v:.1f}" for v in rr] + [f"{v:.0f}" for v in med]
                         + [f"{v:.2f}" for v in ratio] + changes)
     n = len({r["pair"] for r in records})
     return (f"{n} real pairs (shared/data/3dmatch), K per gt+outliers setting as given, RR: GT-correspondence RMSE "
