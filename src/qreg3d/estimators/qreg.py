@@ -59,7 +59,9 @@ class QRegOptions(LocalOptimisationOptions):
             3.3: residual below the threshold) or "normals" (also ``|n_q . R n_p| >= cos(support_angle)`` for
             the two quadric normals; :mod:`qreg3d.core.support`, measured in benchmarks/thresholds.py,
             docs/quality.md) or "normals-profile" (as "normals", and every support and cost is the support profile over
-            tau, tau / 2, tau / 4: :func:`qreg3d.core.support.profile_cost`).
+            tau, tau / 2, tau / 4: :func:`qreg3d.core.support.profile_cost`).  The default stays "distance":
+            "normals-profile" lifts 0.2 % inliers at 10 cm but loses a pair at 7.5 cm and is ~2x slower where
+            the two-point gate now fires (docs/quality.md).
         support_angle: degrees, the normal agreement of ``support="normals"``.
         support_gate_share: with normal support, ``two_point_below`` and ``lo_anchored_below`` are multiplied
             by this (the share of true inliers whose normals pass the test, docs/quality.md), so the gates fire
