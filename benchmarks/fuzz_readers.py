@@ -1,5 +1,6 @@
 """Structural fuzzing of the point-cloud readers (issue 24): counts off by small amounts, mixed elements, ragged
-rows, CR-only line ends, comments holding ``end_header``, truncation, lying zip headers, other .bin layouts.
+rows, CR-only line ends, comments holding ``end_header``, truncation, lying zip headers, other .bin layouts
+(float32 / float64 x y z where x y z intensity is expected; honest .bin files have KITTI or 8-bit-count intensities).
 
 Each case is an honest file of known points (the reference) with one structural mutation.  A read must give the
 reference points or raise PointCloudIOError; anything else is counted: tracebacks (another exception), hangs
@@ -109,7 +110,8 @@ def case(k: int):
     elif fmt == "npz":
         data = _zip("points.npy", _npy(pts, n + d), rng, kind == "zip-lie")
     elif fmt == "bin":
-        xyzi = np.hstack([pts, rng.uniform(0, 1, (n, 1))]).astype("<f4")
+        inten = np.round(rng.uniform(0, 1, (n, 1)), 2) if rng.random() < 0.5 else rng.integers(0, 256, (n, 1))
+        xyzi = np.hstack([pts, inten]).astype("<f4")  # KITTI's [0, 1] (in 0.01 steps) or 8-bit counts
         data = (xyzi[:n + d] if d < 0 else xyzi).tobytes() + (b"\x00" * 16 * d if d > 0 else b"")
         if kind == "layout":
             data = pts.astype(rng.choice(["<f4", "<f8"])).tobytes()
@@ -133,6 +135,9 @@ def case(k: int):
         data = data[:len(data) - int(rng.integers(1, 9))]
     if kind == "append":
         data = data + bytes(rng.integers(0, 256, int(rng.integers(3, 20)), dtype=np.uint8))
+        if fmt == "bin" and len(data) % 16 == 0:  # no header, no terminator: 16 bytes more are one point more
+            kind = "append (a whole row: the file holds one point more, must read it or refuse)"
+            pts = np.frombuffer(data, "<f4").reshape(-1, 4)[:, :3].astype(np.float64)
     ext = "." + fmt[:3]
     return fmt, kind, ext, data, pts
 

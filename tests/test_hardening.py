@@ -8,6 +8,7 @@ import zipfile
 
 import numpy as np
 import pytest
+from helpers import DATA, needs_data
 
 import qreg3d
 from qreg3d.cli import main
@@ -74,6 +75,29 @@ def test_kitti_bin_of_another_layout_is_refused_with_a_hint(tmp_path, dtype):
     good = np.hstack([PTS, RNG.uniform(0, 1, (200, 1))]).astype("<f4")
     good.tofile(f)
     np.testing.assert_array_equal(read_points(f), good[:, :3].astype(np.float64))
+
+
+def test_kitti_bin_layout_is_decided_from_evidence(tmp_path):
+    """The fuzz campaign's one silent wrong read: xyz-only float32 whose every 4th value passed [0, 65535]."""
+    f = tmp_path / "000000.bin"
+    np.abs(PTS).astype("<f4").tofile(f)  # every 4th value >= 0: the old range check read 150 points of garbage
+    refused(f, r"intensities are neither in \[0, 1\] .* \(it reads as plausible float32 x y z")
+    np.abs(PTS / 20).clip(0, 1).astype("<f4").tofile(f)  # a unit-cube cloud: every value could be an intensity
+    refused(f, "ambiguous: it reads as plausible x y z intensity and as plausible float32 x y z")
+    np.round(PTS).astype("<f4").tofile(f)  # a voxel grid: whole numbers could be intensity counts
+    refused(f, "ambiguous|intensities are neither")
+    counts = np.hstack([PTS, RNG.integers(0, 256, (200, 1))]).astype("<f4")  # 8-bit counts (200 % 3 != 0 ...)
+    counts[:198].tofile(f)  # ... and 198 % 3 == 0: the float32 x y z reading is weighed and loses
+    np.testing.assert_array_equal(read_points(f), counts[:198, :3].astype(np.float64))
+
+
+@needs_data
+def test_real_kitti_scans_with_a_point_count_divisible_by_3_read(tmp_path):
+    """All three shared scans hold 3k points (also a valid float32 x y z size): the intensity column decides."""
+    for f in sorted(DATA.glob("kitti/seq00_scans/*.bin")):
+        raw = np.fromfile(f, "<f4").reshape(-1, 4)
+        assert len(raw) % 3 == 0
+        np.testing.assert_array_equal(read_points(f), raw[:, :3].astype(np.float64))
 
 
 def test_timedelta_npy_and_python_number_syntax_are_refused(tmp_path):

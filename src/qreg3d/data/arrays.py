@@ -22,6 +22,7 @@ __all__ = ["load_array", "read_kitti_bin", "read_pth", "real_numeric"]
 # legacy torch.save files start with this pickled number (then the protocol, a sys-info dict, the object)
 _TORCH_MAGIC = 0x1950A86A20F9469CFC6C
 KITTI_MAX_RANGE = 1e4  # metres: no LiDAR return is 10 km away
+KITTI_MIN_COORD = 1e-15  # metres: bytes of another type read as float32 (real scans: >= 1e-6 or 0)
 KITTI_MAX_INTENSITY = 65535.0  # KITTI stores [0, 1]; other exporters 0-255 or 16-bit counts
 
 
@@ -82,26 +83,99 @@ def load_array(path: Path, keys: tuple[str, ...]) -> np.ndarray:
 def read_kitti_bin(path: Path) -> np.ndarray:
     """A KITTI velodyne scan: float32 little endian x y z intensity per point -> (N, 4) float64.
 
-    A file of another layout (xyz-only float32, float64) has the right size often enough that its values are
-    checked too: finite, within ``KITTI_MAX_RANGE`` metres, intensities in [0, ``KITTI_MAX_INTENSITY``].
+    A .bin has no header, so the layout is decided from evidence (docs/file-safety.md): the values must be
+    plausible x y z intensity (finite, within ``KITTI_MAX_RANGE`` metres, none in (0, ``KITTI_MIN_COORD``),
+    intensities in [0, 1] as KITTI stores them or whole counts up to ``KITTI_MAX_INTENSITY``), and no other
+    layout the size allows (float32 x y z, float64 x y z [intensity]) may read as plausibly: such a file is
+    refused as ambiguous (a hint names the layout it reads as).
     """
     size = path.stat().st_size
-    hint = "(a KITTI .bin holds float32 x y z intensity, 16 bytes a point; write other layouts as .npy)"
-    if size % 16:
-        _fail(path, f"KITTI .bin size {size} is not a multiple of 16 bytes {hint}")
     check_points(path, size // 16, "KITTI points")
-    arr = np.fromfile(path, dtype="<f4").reshape(-1, 4)
-    xyz, inten = arr[:, :3], arr[:, 3]
-    with np.errstate(invalid="ignore"):
-        tiny = (xyz != 0) & (np.abs(xyz) < 1e-30)  # subnormals: bytes of another type read as float32
-        if not np.isfinite(arr).all():
-            _fail(path, f"KITTI .bin holds NaN or infinite values {hint}")
-        if (np.abs(xyz) > KITTI_MAX_RANGE).any() or tiny.any():
-            _fail(path, f"KITTI .bin coordinates are not plausible metres (|v| > {KITTI_MAX_RANGE:g} or "
-                        f"denormal) {hint}")
-        if (inten < 0).any() or (inten > KITTI_MAX_INTENSITY).any():
-            _fail(path, f"KITTI .bin intensities outside [0, {KITTI_MAX_INTENSITY:g}] {hint}")
+    raw = np.fromfile(path, dtype="<f4") if size % 4 == 0 else None
+    if size % 16:
+        _fail(path, f"KITTI .bin size {size} is not a multiple of 16 bytes{_layout_hint(raw)}")
+    arr = raw.reshape(-1, 4)
+    why = _implausible(arr, True)
+    if why:
+        _fail(path, f"KITTI .bin {why}{_layout_hint(raw)}")
+    rival = _rival_layout(raw)
+    if rival:
+        _fail(path, f"KITTI .bin is ambiguous: it reads as plausible x y z intensity and as plausible {rival} "
+                    f"{_HINT}")
     return arr.astype(np.float64)
+
+
+_HINT = "(a KITTI .bin holds float32 x y z intensity, 16 bytes a point; write other layouts as .npy)"
+_LAYOUTS = (("float32 x y z (12 bytes a point)", "<f4", 3), ("float64 x y z (24 bytes a point)", "<f8", 3),
+            ("float64 x y z intensity (32 bytes a point)", "<f8", 4))
+_CHUNK = 1 << 20  # rows checked at a time: temporaries stay small for a 50 M point file
+
+
+def _implausible(rows: np.ndarray, intensity: bool):
+    """Why ``rows`` ((N, 3) x y z or (N, 4) x y z intensity) are not a plausible LiDAR scan, or None."""
+    unit = counts = True
+    for s in range(0, len(rows), _CHUNK):
+        part = rows[s:s + _CHUNK]
+        xyz = np.abs(part[:, :3])
+        with np.errstate(invalid="ignore", over="ignore"):
+            if not np.isfinite(part).all():
+                return "holds NaN or infinite values"
+            if (xyz > KITTI_MAX_RANGE).any() or ((xyz != 0) & (xyz < KITTI_MIN_COORD)).any():
+                return (f"coordinates are not plausible metres (|v| > {KITTI_MAX_RANGE:g} or "
+                        f"0 < |v| < {KITTI_MIN_COORD:g})")
+        if intensity:
+            unit, counts = unit and _unit(part[:, 3]), counts and _counts(part[:, 3])
+    if intensity and not (unit or counts):
+        return (f"intensities are neither in [0, 1] (KITTI) nor whole counts in [0, {KITTI_MAX_INTENSITY:g}] "
+                f"(range {rows[:, 3].min():.3g} to {rows[:, 3].max():.3g})")
+    return None
+
+
+def _unit(v: np.ndarray) -> bool:
+    return bool(((v >= 0) & (v <= 1)).all())
+
+
+def _counts(v: np.ndarray) -> bool:
+    return bool(((v >= 0) & (v <= KITTI_MAX_INTENSITY) & (v == np.round(v))).all())
+
+
+def _views(raw: np.ndarray):
+    """(name, rows) of each other layout the file's size allows, as views of its float32 values ``raw``."""
+    for name, dtype, cols in _LAYOUTS:
+        if raw.size and (raw.size * 4) % (np.dtype(dtype).itemsize * cols) == 0:
+            yield name, raw.view(dtype).reshape(-1, cols)
+
+
+def _rival_layout(raw: np.ndarray):
+    """The name of another layout that reads ``raw`` (the file's float32 values) as plausibly, or None.
+
+    float32 x y z is a rival only when the 4th column does not stand out from the coordinates: were it made of
+    coordinates, the chance that all N of its values fall where they do (the fraction ``p`` of the coordinates
+    that also pass the intensity rule, to the power N) must be under 1e-6.  A real scan: p ~ 0.06, N ~ 124 000.
+    """
+    for name, rows in _views(raw):
+        if _implausible(rows, rows.shape[1] == 4) is None and not (rows.dtype == np.float32
+                                                                    and _intensity_stands_out(raw)):
+            return name
+    return None
+
+
+def _intensity_stands_out(raw: np.ndarray) -> bool:
+    arr = raw.reshape(-1, 4)
+    inten, xyz = arr[:, 3], arr[:: max(1, len(arr) // _CHUNK), :3].ravel()  # p from up to ~1 M rows
+    like = (xyz >= inten.min()) & (xyz <= inten.max())
+    if not _unit(inten):  # whole counts: coordinates would have to be whole numbers too
+        like &= xyz == np.round(xyz)
+    p = float(like.mean())
+    return p == 0 or len(inten) * math.log(p) < math.log(1e-6)
+
+
+def _layout_hint(raw) -> str:
+    """`` (it reads as plausible <layout>) <the KITTI layout>``: a layout the size and values fit, if one does."""
+    for name, rows in _views(raw) if raw is not None else ():
+        if _implausible(rows, rows.shape[1] == 4) is None:
+            return f" (it reads as plausible {name}) {_HINT}"
+    return " " + _HINT
 
 
 def read_pth(path: Path) -> np.ndarray:
