@@ -1,6 +1,8 @@
 """bench under signals (issue 24): N SIGINTs and N SIGKILLs at random moments of a real ``qreg3d bench`` process,
-each followed by a resume; counts segfaults, tracebacks, unreadable records and resumed runs whose poses differ
-from an uninterrupted run's.
+each followed by a resume; counts segfaults, tracebacks (or a failed resume), unreadable records, records lost
+(on disk after the signal, gone or changed after the resume) and resumed runs whose poses differ from an
+uninterrupted run's.  The moments are uniform in [0.1 s, the uninterrupted run's time]: start-up (imports, the
+dataset) included.
 
     python benchmarks/bench_signals.py --runs 20        # 20 SIGINT + 20 SIGKILL
 """
@@ -17,6 +19,7 @@ import tempfile
 import time
 from pathlib import Path
 
+START = 0.1  # s: the interpreter's own start-up (site, runpy) comes before any code of ours (docs/bench.md)
 ARGS = ["bench", "--dataset", "synthetic-objects", "--methods", "q", "--num-correspondences", "400", "--limit", "6",
         "--pictures", "0"]
 
@@ -41,31 +44,46 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         ref = Path(tmp) / "ref"
         t = time.perf_counter()
-        _bench(ref, env).wait()
+        proc = _bench(ref, env)
+        while proc.poll() is None and not (ref / "run.json").exists():  # start-up: imports, the dataset
+            time.sleep(0.01)
+        startup = time.perf_counter() - t
+        proc.wait()
         full = time.perf_counter() - t
+        print(f"uninterrupted run: {full:.1f} s, of which start-up (until run.json) {startup:.1f} s")
         for sig in (signal.SIGINT, signal.SIGKILL):
             for k in range(args.runs):
                 out = Path(tmp) / f"{sig.name}-{k}"
                 proc = _bench(out, env)
-                time.sleep(rnd.uniform(0.5, full))
+                when = rnd.uniform(START, full)
+                time.sleep(when)
                 proc.send_signal(sig)
                 _, err = proc.communicate()
-                c = counts.setdefault(sig.name, dict(segfault=0, traceback=0, bad_record=0, differs=0, rc={}))
+                c = counts.setdefault(sig.name, dict(segfault=0, traceback=0, bad_record=0, lost=0, differs=0,
+                                                     rc={}, last={}, startup=0))
                 c["segfault"] += proc.returncode == -signal.SIGSEGV
                 c["traceback"] += "Traceback" in err
                 c["rc"][proc.returncode] = c["rc"].get(proc.returncode, 0) + 1
+                c["startup"] += when < startup
+                last = err.strip().splitlines()[-1].split(";")[0][:40] if err.strip() else "(nothing)"
+                c["last"][last] = c["last"].get(last, 0) + 1
+                kept = {}
                 for p in out.glob("pairs/*/*.json"):
                     try:
-                        json.loads(p.read_text())
-                    except ValueError:
+                        kept[p] = json.loads(p.read_text())["transformation"]
+                    except (ValueError, KeyError, TypeError):
                         c["bad_record"] += 1
                 resumed = _bench(out, env)
                 _, err2 = resumed.communicate()
-                c["traceback"] += "Traceback" in err2
+                c["traceback"] += "Traceback" in err2 or resumed.returncode != 0
+                c["lost"] += sum(not p.exists() or json.loads(p.read_text())["transformation"] != T
+                                 for p, T in kept.items())
                 c["differs"] += poses(out) != poses(ref)
     for name, c in counts.items():
-        print(f"{name}: {args.runs} runs, exit codes {c['rc']}, segfaults {c['segfault']}, tracebacks "
-              f"{c['traceback']}, unreadable records {c['bad_record']}, resumed runs differing {c['differs']}")
+        print(f"{name}: {args.runs} runs ({c['startup']} during start-up), exit codes {c['rc']}, segfaults "
+              f"{c['segfault']}, tracebacks {c['traceback']}, unreadable records {c['bad_record']}, records lost "
+              f"{c['lost']}, resumed runs differing {c['differs']}")
+        print(f"  last stderr line: {c['last']}")
     return 0
 
 

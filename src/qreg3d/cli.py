@@ -7,15 +7,21 @@ any work: an impossible setting exits with status 2 and one line naming the opti
 """
 from __future__ import annotations
 
+if __name__ == "__main__":  # ``python -m qreg3d.cli``: Ctrl-C during the imports below exits 130 in one line
+    from qreg3d._start import quit_on_interrupt
+
+    quit_on_interrupt()
+
 import argparse
 import json
 import os
+import signal
 import sys
 import time
 from pathlib import Path
 
 
-from . import api
+from . import _start, api
 from .checks import NEIGHBOURS, NON_NEGATIVE_INT, NUM_CORRESPONDENCES, POSITIVE, POSITIVE_INT, RATIO
 from .estimators import check_method, cli_methods, describe, methods, required_options
 from .lab.bench import HARNESS_OPTIONS
@@ -215,10 +221,7 @@ def _bench(args) -> int:
         check_address(args.host, args.port, args.allow_remote)
         serve(**view_pair(cfg, args.view), host=args.host, port=args.port, allow_remote=args.allow_remote)
         return 0
-    try:
-        run(cfg)
-    except KeyboardInterrupt:
-        return 130
+    run(cfg)  # Ctrl-C: KeyboardInterrupt after the tables of the pairs done so far (main says so, status 130)
     print(f"\nwrote {cfg.out}/config.json, run.json, table.md, table.csv, stages.md, cdf.png, pairs/, pictures/")
     return 0
 
@@ -482,14 +485,19 @@ def main(argv=None) -> int:
         args = build_parser().parse_args(sys.argv[1:] if argv is None else list(argv))
     except SystemExit as e:  # --help, --version, or a usage error (already printed in one line)
         return e.code if isinstance(e.code, int) else 0 if e.code is None else 2
+    if _start.is_installed():  # run as the qreg3d command: the command sees Ctrl-C as KeyboardInterrupt again
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         return args.run(args)
     except (ValueError, TypeError, OSError, ImportError) as e:  # bad input, files, a missing extra: one line
         print(f"qreg3d {args.command}: error: {_cli_words(str(e))}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt as e:  # Ctrl-C at any moment of a command: status 130 and one line
+        print(f"qreg3d {args.command}: {e.args[0] if e.args else 'interrupted'}", file=sys.stderr)
+        return _start.STATUS
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(_start.run(main))
 
 __all__ = ["EXAMPLES", "NOT_RELIABLE_STATUS", "add_config_options", "build_parser", "main", "version"]

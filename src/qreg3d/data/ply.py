@@ -137,16 +137,28 @@ def _face_check(path, name: str, least: int) -> None:
         _fail(path, f"PLY element 'face' holds a face of {least} vertices (is the vertex count right?)")
 
 
-def _list_element(path, data: bytes, offset: int, count: int, props, order: str, name: str) -> int:
+_INDEX_LISTS = ("vertex_indices", "vertex_index")
+
+
+def _index_check(path, name: str, prop: str, values: np.ndarray, nvert: int) -> None:
+    """Face lists index the vertices: an index outside [0, nvert) is a corrupt face or vertex bytes read as one."""
+    if name == "face" and prop in _INDEX_LISTS and values.size:
+        lo, hi = int(values.min()), int(values.max())
+        if lo < 0 or hi >= nvert:
+            _fail(path, f"PLY element 'face' references vertex {lo if lo < 0 else hi}, the header declares {nvert} "
+                        "vertices (is the vertex count right?)")
+
+
+def _list_element(path, data: bytes, offset: int, count: int, props, order: str, name: str, nvert: int) -> int:
     """Walk ``count`` entries of an element with list properties; returns the offset after them."""
-    fixed = [(struct.Struct(order + np.dtype(t).char), None) if not isinstance(t, tuple) else
-             (struct.Struct(order + np.dtype(t[0]).char), np.dtype(t[1]).itemsize) for _, t in props]
-    least = sum(s.size for s, _ in fixed)  # an entry whose lists are all empty
+    fixed = [(struct.Struct(order + np.dtype(t).char), None, p) if not isinstance(t, tuple) else
+             (struct.Struct(order + np.dtype(t[0]).char), np.dtype(order + t[1]), p) for p, t in props]
+    least = sum(s.size for s, _, _ in fixed)  # an entry whose lists are all empty
     if count * least > len(data) - offset:
         _fail(path, f"truncated PLY element '{name}': {count} entries need at least {count * least} bytes, "
                     f"have {len(data) - offset}")
     for _ in range(count):
-        for s, item in fixed:
+        for s, item, prop in fixed:
             if offset + s.size > len(data):
                 _fail(path, f"truncated PLY element '{name}'")
             if item is None:
@@ -156,13 +168,16 @@ def _list_element(path, data: bytes, offset: int, count: int, props, order: str,
             if n < 0:
                 _fail(path, f"PLY element '{name}': negative list length {n}")
             _face_check(path, name, n)
-            offset += s.size + n * item
+            offset += s.size
+            if offset + n * item.itemsize <= len(data):
+                _index_check(path, name, prop, np.frombuffer(data, item, n, offset), nvert)
+            offset += n * item.itemsize
     if offset > len(data):
         _fail(path, f"truncated PLY element '{name}'")
     return offset
 
 
-def _uniform_lists(data: bytes, offset: int, count: int, props, order: str):
+def _uniform_lists(path, data: bytes, offset: int, count: int, props, order: str, name: str, nvert: int):
     """The offset after ``count`` entries when every list holds as many items as the first entry's (the usual
     triangle mesh), else None (then :func:`_list_element` walks the entries one by one)."""
     if not count:
@@ -185,9 +200,12 @@ def _uniform_lists(data: bytes, offset: int, count: int, props, order: str):
     if count * dt.itemsize > len(data) - offset:
         return None
     rec = np.frombuffer(data, dt, count, offset)
-    for name in dt.names:
-        if name[0] == "n" and not (rec[name] == rec[name][0]).all():
+    for field in dt.names:
+        if field[0] == "n" and not (rec[field] == rec[field][0]).all():
             return None
+    for i, (prop, t) in enumerate(props):
+        if isinstance(t, tuple):
+            _index_check(path, name, prop, rec[f"v{i}"], nvert)
     return offset + count * dt.itemsize
 
 
@@ -204,10 +222,12 @@ def _read_binary(path, data: bytes, body: int, elements, vi: int, cols, order: s
     offset, out = body, None
     for i, (name, count, props) in enumerate(elements):
         if any(isinstance(t, tuple) for _, t in props):
-            end = _uniform_lists(data, offset, count, props, order)
+            nvert = elements[vi][1]
+            end = _uniform_lists(path, data, offset, count, props, order, name, nvert)
             if end is not None and count:
                 _face_check(path, name, _first_list_length(data, offset, props, order))
-            offset = end if end is not None else _list_element(path, data, offset, count, props, order, name)
+            offset = end if end is not None else _list_element(path, data, offset, count, props, order, name,
+                                                               nvert)
             continue
         dt = np.dtype([(f"p{k}", order + t) for k, (_, t) in enumerate(props)])
         if count * dt.itemsize > len(data) - offset:

@@ -105,8 +105,6 @@ def _run_and_write(cfg, protocol, pairs, labels, stop, echo) -> BenchResult:
     except KeyboardInterrupt:  # a second Ctrl-C (or one outside the main thread): the records are on disk
         interrupted = True
     interrupted = interrupted or (stop.requested and done < len(pairs))
-    if interrupted:
-        sys.stderr.write("\ninterrupted: writing tables for the pairs done so far; rerun to resume\n")
     sys.stderr.write("\n")
     order = {p.name: k for k, p in enumerate(pairs)}  # pairs finish in any order: back to pair order
     records = {m: sorted(recs, key=lambda r: order[r["pair"]]) for m, recs in recs_by.items()}
@@ -117,8 +115,9 @@ def _run_and_write(cfg, protocol, pairs, labels, stop, echo) -> BenchResult:
     from ..report import write_report  # OUT/report.html (report engineer's hook; docs/report.md)
 
     write_report(cfg.out, protocol, records, pairs, cfg.pictures)
-    if interrupted:
-        raise KeyboardInterrupt
+    if interrupted:  # the CLI prints this one line and exits 130
+        raise KeyboardInterrupt(f"interrupted after {done} of {len(pairs)} pairs; the tables hold those, rerun "
+                                "to resume")
     finished = {r["pair"] for recs in records.values() for r in recs}
     return BenchResult(protocol, [p.name for p in pairs if p.name in finished], records, summaries)
 
