@@ -6,6 +6,8 @@ processes)."""
 import errno
 import json
 import os
+import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -155,3 +157,73 @@ def test_atomic_write_replaces_whole_files(tmp_path):
     records.atomic_write(p, "old")
     records.atomic_write(p, b"new")
     assert p.read_text() == "new" and [x.name for x in tmp_path.iterdir()] == ["r.json"]
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A real 1 MiB tmpfs mounted at tmp_path / "disk" (root and mount(8) needed; skipped with the reason else)."""
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    if os.geteuid() != 0 or shutil.which("mount") is None:
+        pytest.skip("a real full disk needs root and mount(8) (the patched-fsync test above covers the logic)")
+    res = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1m", "tmpfs", str(disk)], capture_output=True,
+                         text=True)
+    if res.returncode:
+        pytest.skip(f"cannot mount a tmpfs here ({res.stderr.strip() or res.returncode})")
+    try:
+        yield disk
+    finally:
+        subprocess.run(["umount", "-l", str(disk)], check=False)
+
+
+def _fill(disk, leave: int):
+    """Fill ``disk`` up to ``leave`` free bytes; returns the filler file."""
+    st = os.statvfs(disk)
+    filler = disk / "filler"
+    filler.write_bytes(b"\0" * max(st.f_bavail * st.f_frsize - leave, 0))
+    return filler
+
+
+def test_a_real_full_disk_then_a_resume(small_disk, reference):
+    """A tmpfs with room for config.json, run.json and about 2 of the 4 records (4 KiB pages): the CLI exits 2 with
+    one line naming the file; every record on the disk is whole; once space is freed the resume equals the
+    uninterrupted run."""
+    out = small_disk / "out"
+    filler = _fill(small_disk, 5 * 4096)
+    env = dict(os.environ, PYTHONPATH=str(Path(qreg3d.__file__).parents[1]))
+    res = subprocess.run([sys.executable, "-m", "qreg3d.cli", "bench", *ARGS, "--out", str(out)], env=env,
+                         capture_output=True, text=True, timeout=300)
+    error = re.search(r"qreg3d bench: error: (.*)$", res.stderr, re.M)  # after the progress line's text
+    assert res.returncode == 2 and "Traceback" not in res.stderr, res.stderr[-2000:]
+    assert error and "No space left on device" in error[1] and str(out) in error[1], res.stderr[-2000:]
+    written = list(out.glob("pairs/*/*.json"))
+    assert len(written) < 4 and not list(out.rglob("*.part"))
+    for p in out.rglob("*.json"):
+        assert p.stat().st_size > 0
+        json.loads(p.read_text())
+    filler.unlink()
+    run(config(out))
+    assert poses(out) == poses(reference)
+
+
+def test_ctrl_c_during_start_up_exits_130_in_one_line(tmp_path):
+    """SIGINT while the command still imports numpy / scipy (seconds here): status 130, one line, no traceback."""
+    out = tmp_path / "out"
+    proc = _start(out)
+    time.sleep(0.3)  # past the interpreter's own start-up (~50 ms), well inside the imports
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130 and "Traceback" not in err, err[-2000:]
+    assert [ln for ln in err.splitlines() if ln.strip()] == ["qreg3d: interrupted"]
+    assert not out.exists()
+
+
+def test_ctrl_c_inside_a_command_is_one_line_and_status_130(tmp_path, monkeypatch, capsys):
+    from qreg3d.cli import main
+
+    def interrupted(cfg):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(bench, "run", interrupted)
+    assert main(["bench", *ARGS, "--out", str(tmp_path / "out")]) == 130
+    assert capsys.readouterr().err.strip() == "qreg3d bench: interrupted"

@@ -43,6 +43,23 @@ def test_binary_ply_with_faces_and_a_wrong_vertex_count(tmp_path, delta):
     refused(f, "truncated PLY|after the end of the PLY elements|PLY element 'face'")
 
 
+def test_binary_ply_face_indices_must_name_declared_vertices(tmp_path):
+    """Vertex bytes walked as faces can line up with the body's end (4 in 40 000 fuzz cases did): the indices
+    they give are checked against the vertex count."""
+    f = tmp_path / "m.ply"
+    faces = np.zeros(5, [("n", "u1"), ("v", "<i4", (3,))])
+    faces["n"], faces["v"] = 3, [[0, 1, 200]] * 5  # vertex 200 of 200
+    head = (f"ply\nformat binary_little_endian 1.0\nelement vertex 200\n{PLY_XYZ}"
+            "element face 5\nproperty list uchar int vertex_indices\nend_header\n")
+    f.write_bytes(head.encode() + PTS.astype("<f4").tobytes() + faces.tobytes())
+    refused(f, "PLY element 'face' references vertex 200, the header declares 200 vertices")
+    faces["n"][1:] = 4  # mixed polygon sizes: the entry-by-entry walk checks too
+    rows = [bytes([3]) + np.array([0, 1, 2], "<i4").tobytes()] + [bytes([4]) + np.array([0, 1, 2, -1],
+                                                                                          "<i4").tobytes()]
+    f.write_bytes(head.encode() + PTS.astype("<f4").tobytes() + b"".join(rows * 2 + rows[:1]))
+    refused(f, "references vertex -1")
+
+
 def test_ascii_ply_with_fewer_vertices_than_declared_before_faces(tmp_path):
     f = tmp_path / "a.ply"
     f.write_text(f"ply\nformat ascii 1.0\nelement vertex 4\n{PLY_XYZ}element face 1\n"
