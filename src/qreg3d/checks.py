@@ -94,6 +94,11 @@ def as_points(x, name: str) -> np.ndarray:
     if not np.isfinite(a).all():  # the row test only when needed: .all(axis=1) on (N, 3) costs ~15x as much
         bad = ~np.isfinite(a).all(axis=1)
         raise ValueError(f"{name}: {bad.sum()} point(s) contain NaN or inf (first at row {np.argmax(bad)})")
+    if a.size and max(a.max(), -a.min()) > MAX_COORDINATE:
+        big = np.abs(a).max(axis=1) > MAX_COORDINATE
+        raise ValueError(f"{name}: {big.sum()} point(s) have coordinates too large (first at row {np.argmax(big)}: "
+                         f"{np.abs(a[np.argmax(big)]).max():.3g}, more than {MAX_COORDINATE:g}): their squared "
+                         "distances cannot be carried through the float32 scoring; rescale the clouds (e.g. to metres)")
     return a
 
 
@@ -138,6 +143,7 @@ def correspondence_points(correspondences, source: np.ndarray, target: np.ndarra
 # 3.4e38 for tau^2): inputs outside these ranges would overflow inside the scoring instead of being refused here.
 MAX_SCORE_SUM = 1e30
 THRESHOLD_RANGE = (1e-15, 1e15)
+MAX_COORDINATE = 1e15  # |coordinate| (the threshold's bound): differences squared stay under float32's 3.4e38
 
 
 def check_threshold(x, name: str = "inlier_threshold") -> float:

@@ -17,13 +17,17 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import io
+import json
 import os
+import pickletools
 import struct
 import zipfile
 
-from .errors import PointCloudIOError
+from .errors import PointCloudIOError, one_line
 
-__all__ = ["Budget", "limits", "overrides", "check_points", "check_bytes", "zip_member", "read_member"]
+__all__ = ["Budget", "limits", "overrides", "check_points", "check_bytes", "zip_member", "read_member",
+           "check_pickle_ops", "check_torch_file", "read_json"]
 
 _DEFLATE_MAX_RATIO = 1100  # deflate expands at most ~1032 x
 _LOCAL = struct.Struct("<4s5H3I2H")  # zip local file header (signature ... name length, extra length)
@@ -41,8 +45,9 @@ class Budget:
 
     max_points: int = 50_000_000
     max_bytes: int = 1 << 30
-    max_pickle_opcodes: int = 2_000_000
+    max_pickle_opcodes: int = 1_000_000  # the largest shared metadata pickle: 130 k; decoding 1 M: ~1.5 s
     max_pickle_marks: int = 10_000
+    max_json_bytes: int = 1 << 20
 
 
 def _from_env() -> Budget:
@@ -131,3 +136,65 @@ def read_member(path, z: zipfile.ZipFile, info: zipfile.ZipInfo) -> bytes:
         raise PointCloudIOError(f"{path}: zip member {info.filename} holds {len(data)} bytes, its header says "
                                 f"{info.file_size}")
     return data
+
+
+# +1 for MARK, -1 for the opcodes that pop the stack down to a mark (TUPLE, LIST, DICT, APPENDS, ...)
+_MARK_DEPTH = {op.name: 1 if op.name == "MARK" else -1 for op in pickletools.opcodes
+               if op.name == "MARK" or pickletools.markobject in op.stack_before}
+
+
+def check_pickle_ops(path, data: bytes, count: int = 1, what: str = "pickle") -> None:
+    """Count the opcodes and MARK depth of the first ``count`` pickles in ``data`` without running any
+    (``pickletools.genops`` only decodes them); PointCloudIOError over the budget or for a malformed stream."""
+    budget, f, ops = limits(), io.BytesIO(data), 0
+    try:
+        for _ in range(count):
+            depth = 0
+            for op, _, _ in pickletools.genops(f):
+                ops += 1
+                depth += _MARK_DEPTH.get(op.name, 0)
+                if ops > budget.max_pickle_opcodes or depth > budget.max_pickle_marks:
+                    raise PointCloudIOError(f"{path}: {what} is over the budget for one file (more than "
+                                            f"{budget.max_pickle_opcodes} opcodes or {budget.max_pickle_marks} "
+                                            "nested MARKs)")
+    except PointCloudIOError:
+        raise
+    except Exception as e:  # noqa: BLE001 - whatever a malformed stream raises
+        raise PointCloudIOError(f"{path}: not a {what} (malformed pickle: {one_line(e, 120)})") from None
+
+
+def check_torch_file(path, what: str = "torch file") -> None:
+    """What ``torch.load`` would read of ``path``, checked before it does: every member of a zip torch file against
+    its local header and the budget, and the pickle's opcodes (zip ``data.pkl``; the first 4 pickles of a legacy
+    file: magic number, protocol, sys info, the object)."""
+    size = os.path.getsize(path)
+    if zipfile.is_zipfile(path):
+        with zipfile.ZipFile(path) as z:
+            infos = [zip_member(path, z, name, size) for name in z.namelist()]
+            pkls = [i for i in infos if i.filename == "data.pkl" or i.filename.endswith("/data.pkl")]
+            if len(pkls) != 1:
+                raise PointCloudIOError(f"{path}: not a {what} (a zip file with {len(pkls)} data.pkl members)")
+            check_pickle_ops(path, read_member(path, z, pkls[0]), 1, what)
+        return
+    check_bytes(path, size, "torch file")
+    with open(path, "rb") as f:
+        check_pickle_ops(path, f.read(), 4, what)
+
+
+def read_json(path, what: str = "JSON file"):
+    """The JSON value of a small untrusted file: at most ``max_json_bytes``, UTF-8, no NaN / Infinity, nesting
+    Python can parse; PointCloudIOError (one line naming the file) otherwise."""
+    size = os.path.getsize(path)
+    if size > limits().max_json_bytes:
+        raise PointCloudIOError(f"{path}: {what} of {size} bytes, more than the {limits().max_json_bytes} allowed")
+
+    def constant(name):
+        raise ValueError(f"{name} is not a number a {what} may hold")
+
+    try:
+        with open(path, encoding="utf-8") as f:
+            return json.loads(f.read(), parse_constant=constant)
+    except RecursionError:
+        raise PointCloudIOError(f"{path}: {what} nested too deeply") from None
+    except (UnicodeDecodeError, ValueError) as e:  # JSONDecodeError is a ValueError
+        raise PointCloudIOError(f"{path}: not a valid {what} ({' '.join(str(e).split())[:160]})") from None

@@ -328,7 +328,13 @@ def load_torch(path, what: str = "readable torch file"):
     """
     import torch
 
+    from .budget import check_torch_file
+
     path = Path(path)
+    try:
+        check_torch_file(path, what)  # zip members and pickle opcodes before torch allocates for them
+    except OSError as e:
+        raise PointCloudIOError(f"{path}: cannot read ({e.strerror or e})") from None
     try:
         return torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as e:  # a refused global, or a malformed pickle

@@ -2,10 +2,11 @@
 from __future__ import annotations
 
 import dataclasses
-import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ...data.budget import read_json
 from ...frontend.learned import DEFAULT_FPFH_SCALES
 
 __all__ = ["DataConfig", "ModelConfig", "THRESHOLD", "TrainConfig", "default_real_root", "load_config"]
@@ -110,8 +111,34 @@ def _from_dict(cls, data, where: str):
         if not _type_ok(value, default):
             want = "a string or null" if default is None else type(default).__name__
             raise ValueError(f"{where}.{key}: expected {want}, got {type(value).__name__} {value!r}")
+        why = _value_problem(key, value)
+        if why:
+            raise ValueError(f"{where}.{key}: {why}, got {str(value)[:60]}")
         values[key] = value
     return cls(**values)
+
+
+# sizes that allocate (network widths, neighbours, keypoints per step, threads): a hostile config must not ask
+# for terabytes; every other integer is a count or a seed in [0, 2**31)
+_CAPS = {"k": 1024, "pose_k": 1024, "hidden": 4096, "dim": 4096, "num_source": 10**6, "num_target": 10**6,
+         "pose_num": 10**6, "threads": 1024, "synthetic_room": 10**5, "fragment_views": 10**4, "val_pairs": 10**5}
+_MAX_LIST = 1000
+
+
+def _value_problem(key: str, value) -> str | None:
+    """Why a JSON value of the right type is still not one a training run can take, or None."""
+    if isinstance(value, bool) or value is None or isinstance(value, str):
+        return None
+    if isinstance(value, float) and not math.isfinite(value):
+        return "expected a finite number"
+    if isinstance(value, int) and not 0 <= value <= _CAPS.get(key, 2**31 - 1):
+        return f"expected an integer in [0, {_CAPS.get(key, 2**31 - 1)}]"
+    if isinstance(value, list):
+        if len(value) > _MAX_LIST:
+            return f"expected at most {_MAX_LIST} entries"
+        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in value):
+            return "expected a list of finite numbers"
+    return None
 
 
 def _type_ok(value, default) -> bool:
@@ -144,5 +171,5 @@ def default_real_root() -> Path:
 def load_config(path=None, **overrides) -> TrainConfig:
     """The defaults, updated by the JSON file ``path`` (any subset of :class:`TrainConfig`'s keys) and by the
     ``overrides`` that are not None (e.g. ``seed=``, ``steps=`` from the command line)."""
-    cfg = TrainConfig() if path is None else TrainConfig.from_dict(json.loads(Path(path).read_text()), str(path))
+    cfg = TrainConfig() if path is None else TrainConfig.from_dict(read_json(path, "training config"), str(path))
     return dataclasses.replace(cfg, **{k: v for k, v in overrides.items() if v is not None})
