@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import io
 import pickle
+import resource
 import signal
 import struct
 import sys
@@ -175,10 +176,13 @@ def main(argv=None) -> int:
     ap.add_argument("--start", type=int, default=0)
     args = ap.parse_args(argv)
     counts, bad, t0 = Counter(), [], time.perf_counter()
+    rss0, slowest = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, (0.0, None)
     with tempfile.TemporaryDirectory() as tmp:
         for k in range(args.start, args.start + args.cases):
             fmt, kind, ext, data, ref = case(k)
+            t = time.perf_counter()
             res = outcome(Path(tmp) / f"c{ext}", data, ref)
+            slowest = max(slowest, (time.perf_counter() - t, k))
             key = res if not res.startswith("traceback") else "traceback"
             counts[fmt, key] += 1
             counts["all", key] += 1
@@ -189,7 +193,9 @@ def main(argv=None) -> int:
         print(f"{fmt:11s} " + "  ".join(f"{key} {v:5d}" for key, v in row.items()))
     for b in bad[:20]:
         print("case", *b)
-    print(f"{args.cases} cases in {time.perf_counter() - t0:.0f} s")
+    print(f"{args.cases} cases in {time.perf_counter() - t0:.0f} s; slowest case {slowest[1]}: {slowest[0]:.2f} s; "
+          f"peak RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB (after the imports "
+          f"{rss0 / 1024:.0f} MB; files under 1 KB each)")
     return 1 if bad else 0
 
 

@@ -1,5 +1,6 @@
 """Issue 24, one test per case of the adversarial pass: readers that read the right points or refuse in one line,
 the resource budget, register's numeric guards, and the viewer's bad addresses (each exits within 5 s)."""
+import io
 import struct
 import subprocess
 import sys
@@ -192,6 +193,29 @@ def test_npz_of_zeros_over_the_byte_budget(tmp_path):
     with overrides(max_bytes=4 << 20):
         assert "more than the 4194304 one file may expand to" in _timed(read_points, f)
     assert len(read_points(f)) == 400_000
+
+
+def test_npz_of_2_gb_of_zeros_at_the_default_budget(tmp_path):
+    """The issue's own case: a ~2 MB .npz holding 2 GB of zeros (written in chunks: never 2 GB in memory here)."""
+    import tracemalloc
+
+    f, n = tmp_path / "zeros.npz", (2 << 30) // 24
+    head = io.BytesIO()
+    np.lib.format.write_array_header_1_0(head, {"descr": "<f8", "fortran_order": False, "shape": (n, 3)})
+    with zipfile.ZipFile(f, "w", zipfile.ZIP_DEFLATED) as z, z.open("points.npy", "w", force_zip64=True) as m:
+        m.write(head.getvalue())
+        chunk = bytes(64 << 20)
+        for _ in range(n * 24 // len(chunk)):
+            m.write(chunk)
+        m.write(bytes(n * 24 % len(chunk)))
+    assert f.stat().st_size < 4 << 20
+    tracemalloc.start()
+    try:
+        msg = _timed(read_points, f)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert "more than the 1073741824 one file may expand to" in msg and peak < 500e6
 
 
 def test_points_budget(tmp_path):
