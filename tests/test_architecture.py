@@ -47,6 +47,9 @@ def _imports(name: str, path: Path) -> set[str]:
 # Old module paths kept for one release (re-exports of the moved modules; tests/test_shims.py).
 SHIMS = {"qreg3d.features", "qreg3d.bench", "qreg3d.train", "qreg3d.torch_solver", "qreg3d.learned"}
 APPS = {"qreg3d.cli"}  # the command line sits above both the library and the lab
+# The console script's shim above the command line: installs the Ctrl-C handler, then imports qreg3d.cli (so that a
+# Ctrl-C during cli's seconds of imports exits 130 in one line, docs/bench.md). Not a floor of jobs.
+ENTRY = {"qreg3d.__main__"}
 MAX_FLOORS = 6
 
 
@@ -61,7 +64,7 @@ def _unit(name: str) -> str:
 def _unit_graph() -> dict[str, set[str]]:
     graph: dict[str, set[str]] = {}
     for name, path in MODULES.items():
-        if name in SHIMS:
+        if name in SHIMS | ENTRY:
             continue
         deps = {_unit(d) for d in _imports(name, path) if d not in SHIMS}
         graph.setdefault(_unit(name), set()).update(deps - {_unit(name)})

@@ -1,4 +1,4 @@
-"""The ``qreg3d`` command's start and end: Ctrl-C while it starts (imports, loading) or while the interpreter shuts
+"""The ``qreg3d`` command's start and end (used by ``qreg3d/__main__.py`` and ``python -m qreg3d.cli``): Ctrl-C while it starts (imports, loading) or while the interpreter shuts
 down exits at once with status 130 and one line, never a traceback.
 
 Between the two, :func:`qreg3d.cli.main` puts Python's usual handler back, so each command sees KeyboardInterrupt
@@ -12,7 +12,7 @@ import _signal  # the C module: ``signal`` imports enum, 20 ms more before the h
 import os
 import sys
 
-__all__ = ["main", "quit_on_interrupt", "run", "STATUS"]
+__all__ = ["is_installed", "quit_on_interrupt", "run", "STATUS"]
 
 STATUS = 130  # 128 + SIGINT, what a shell reports for a command stopped by Ctrl-C
 
@@ -43,11 +43,3 @@ def run(cli_main) -> int:
         return cli_main()
     finally:
         quit_on_interrupt()
-
-
-def main() -> int:
-    """The ``qreg3d`` console script."""
-    quit_on_interrupt()
-    from .cli import main as cli_main
-
-    return run(cli_main)
