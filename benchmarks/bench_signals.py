@@ -64,6 +64,8 @@ def main(argv=None) -> int:
                 c["segfault"] += proc.returncode == -signal.SIGSEGV
                 c["traceback"] += "Traceback" in err
                 c["rc"][proc.returncode] = c["rc"].get(proc.returncode, 0) + 1
+                if proc.returncode not in (0, 130, -signal.SIGKILL):
+                    print(f"{sig.name} run {k} at {when:.2f} s: exit status {proc.returncode}; stderr {err[-300:]!r}")
                 c["startup"] += when < startup
                 last = err.strip().splitlines()[-1].split(";")[0][:40] if err.strip() else "(nothing)"
                 c["last"][last] = c["last"].get(last, 0) + 1

@@ -176,13 +176,16 @@ def main(argv=None) -> int:
     ap.add_argument("--start", type=int, default=0)
     args = ap.parse_args(argv)
     counts, bad, t0 = Counter(), [], time.perf_counter()
-    rss0, slowest = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, (0.0, None)
+    rss0, slowest, grew = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, (0.0, None), (0, None)
+    last_rss = rss0
     with tempfile.TemporaryDirectory() as tmp:
         for k in range(args.start, args.start + args.cases):
             fmt, kind, ext, data, ref = case(k)
             t = time.perf_counter()
             res = outcome(Path(tmp) / f"c{ext}", data, ref)
             slowest = max(slowest, (time.perf_counter() - t, k))
+            rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+            grew, last_rss = max(grew, (rss - last_rss, k)), rss
             key = res if not res.startswith("traceback") else "traceback"
             counts[fmt, key] += 1
             counts["all", key] += 1
@@ -195,7 +198,7 @@ def main(argv=None) -> int:
         print("case", *b)
     print(f"{args.cases} cases in {time.perf_counter() - t0:.0f} s; slowest case {slowest[1]}: {slowest[0]:.2f} s; "
           f"peak RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB (after the imports "
-          f"{rss0 / 1024:.0f} MB; files under 1 KB each)")
+          f"{rss0 / 1024:.0f} MB; files under 1 KB each; the largest rise, {grew[0] / 1024:.0f} MB, at case {grew[1]})")
     return 1 if bad else 0
 
 
