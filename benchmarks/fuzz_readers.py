@@ -66,8 +66,8 @@ def _npy(pts, rows):
 
 def _zip(name, payload, rng, lie):
     buf = io.BytesIO()
-    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:
-        z.writestr(name, payload)
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:  # a fixed time stamp: the same bytes every run
+        z.writestr(zipfile.ZipInfo(name, (2024, 1, 1, 0, 0, 0)), payload, zipfile.ZIP_DEFLATED)
     data = bytearray(buf.getvalue())
     if lie:  # one size field of the local header or the central directory says something else
         where = data.rfind(b"PK\x01\x02") + int(rng.choice([20, 24])) if rng.random() < 0.5 else int(

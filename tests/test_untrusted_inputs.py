@@ -149,3 +149,20 @@ def test_coordinates_that_overflow_squared_distances_are_refused_at_the_entry(sc
         qreg3d.register(src, src.copy(), corr)
     with pytest.raises(ValueError, match="coordinates .*too large"):
         qreg3d.register(src[:, :3].copy() / scale * 1e3, src, corr)
+
+
+def test_a_pth_with_a_persistent_id_but_no_torch_magic_never_reaches_torch(tmp_path):
+    """Found by the fuzz campaign: a truncated zip .pth whose DOS time stamp made its bytes parse as a protocol-0
+    pickle with a persistent id was handed to torch (importing torch: seconds and ~160 MB), then refused."""
+    import subprocess
+    import sys
+
+    f = tmp_path / "x.pth"
+    f.write_bytes(b"Pabc\n.")
+    code = ("import sys\nfrom qreg3d.data.io import PointCloudIOError, read_points\n"
+            f"try:\n    read_points({str(f)!r})\nexcept PointCloudIOError as e:\n    print(e)\n"
+            "print('torch' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                         env={**__import__("os").environ, "PYTHONPATH": str(__import__("pathlib").Path(
+                             qreg3d.__file__).parents[1])}).stdout.splitlines()
+    assert out == [f"{f}: not a legacy torch pickle of a numpy array (no torch magic number)", "False"]

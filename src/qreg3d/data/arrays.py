@@ -198,9 +198,8 @@ def read_pth(path: Path) -> np.ndarray:
                 info = zip_member(path, z, pkls[0], size)
                 obj = load_pickle(path, 1, "torch zip file", data=read_member(path, z, info))[0]
         else:  # magic number, protocol version, sys info, the array (then torch's storage list)
-            magic, _, _, obj = load_pickle(path, 4, "legacy torch pickle of a numpy array")
-            if magic != _TORCH_MAGIC:
-                _fail(path, "not a legacy torch pickle of a numpy array (no torch magic number)")
+            _legacy_magic(path)
+            _, _, _, obj = load_pickle(path, 4, "legacy torch pickle of a numpy array")
     except UnsafeFileError as e:
         if not e.holds_tensors:
             raise
@@ -214,6 +213,19 @@ def read_pth(path: Path) -> np.ndarray:
     if not real_numeric(obj.dtype):
         _fail(path, f"expected a real numeric array (integers or floats), got dtype {obj.dtype}")
     return obj
+
+
+def _legacy_magic(path: Path) -> None:
+    """The first pickle of a legacy torch file must be torch's magic number, before anything may send the file to
+    torch: bytes that merely parse as a pickle with a persistent id (a truncated zip did) would import torch."""
+    from .safe_pickle import UnsafeFileError, load_pickle
+
+    try:
+        magic = load_pickle(path, 1, "legacy torch pickle of a numpy array")[0]
+    except UnsafeFileError:
+        magic = None
+    if not (isinstance(magic, int) and magic == _TORCH_MAGIC):
+        _fail(path, "not a legacy torch pickle of a numpy array (no torch magic number)")
 
 
 def _torch_tensor(path: Path) -> np.ndarray:
