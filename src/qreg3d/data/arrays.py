@@ -222,7 +222,9 @@ def _legacy_magic(path: Path) -> None:
 
     try:
         magic = load_pickle(path, 1, "legacy torch pickle of a numpy array")[0]
-    except UnsafeFileError:
+    except UnsafeFileError as e:
+        if not e.holds_tensors:  # a refused global (os.system, ...) is named as such
+            raise
         magic = None
     if not (isinstance(magic, int) and magic == _TORCH_MAGIC):
         _fail(path, "not a legacy torch pickle of a numpy array (no torch magic number)")
