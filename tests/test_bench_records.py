@@ -227,3 +227,25 @@ def test_ctrl_c_inside_a_command_is_one_line_and_status_130(tmp_path, monkeypatc
     monkeypatch.setattr(bench, "run", interrupted)
     assert main(["bench", *ARGS, "--out", str(tmp_path / "out")]) == 130
     assert capsys.readouterr().err.strip() == "qreg3d bench: interrupted"
+
+
+@pytest.mark.parametrize("stage, status", [("thread joins and the command's atexit handlers", 130),
+                                           ("the rest of the interpreter's finalization", 0)])
+def test_ctrl_c_while_the_interpreter_shuts_down(tmp_path, stage, status):
+    """After the command: 130 in one line while its atexit handlers run; then ignored (Python's finalization would
+    reset the handler and the signal would kill the process, status -2)."""
+    late = stage.startswith("the rest")
+    code = ("import atexit, sys, time\n"
+            + ("atexit.register(time.sleep, 2)\n" if late else "")
+            + "from qreg3d._start import quit_on_interrupt, run\nquit_on_interrupt()\n"
+            + "def command():\n" + ("    return 0\n" if late else "    atexit.register(time.sleep, 2)\n    return 0\n")
+            + "print('done', flush=True)\nsys.exit(run(command))\n")
+    env = dict(os.environ, PYTHONPATH=str(Path(qreg3d.__file__).parents[1]))
+    proc = subprocess.Popen([sys.executable, "-c", code], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    assert proc.stdout.readline() == "done\n"
+    time.sleep(1)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == status and "Traceback" not in err, err
+    assert err.strip() == ("qreg3d: interrupted" if status else "")

@@ -37,8 +37,18 @@ def is_installed() -> bool:
     return _signal.getsignal(_signal.SIGINT) is _quit
 
 
+def _ignore_interrupt() -> None:
+    # the last part of shut-down: Python's finalization resets its handlers to SIG_DFL, where a Ctrl-C would kill
+    # the process by the signal (status -2 to the parent) although everything is written; the exit completes instead
+    _signal.signal(_signal.SIGINT, _signal.SIG_IGN)
+
+
 def run(cli_main) -> int:
-    """``cli_main()``'s status, with the quick exit in force again once it returns (interpreter shut-down)."""
+    """``cli_main()``'s status, with the quick exit in force again once it returns (threads joined at shut-down),
+    then Ctrl-C ignored from the atexit stage on (the rest of the interpreter's finalization)."""
+    import atexit
+
+    atexit.register(_ignore_interrupt)  # last in, first out: it runs after those the command registers
     try:
         return cli_main()
     finally:
