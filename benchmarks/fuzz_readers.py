@@ -1,5 +1,6 @@
 """Structural fuzzing of the point-cloud readers (issue 24): counts off by small amounts, mixed elements, ragged
-rows, CR-only line ends, comments holding ``end_header``, truncation, lying zip headers, other .bin layouts.
+rows, CR-only line ends, comments holding ``end_header``, truncation, lying zip headers, other .bin layouts
+(float32 / float64 x y z where x y z intensity is expected; honest .bin files have KITTI or 8-bit-count intensities).
 
 Each case is an honest file of known points (the reference) with one structural mutation.  A read must give the
 reference points or raise PointCloudIOError; anything else is counted: tracebacks (another exception), hangs
@@ -13,6 +14,7 @@ from __future__ import annotations
 import argparse
 import io
 import pickle
+import resource
 import signal
 import struct
 import sys
@@ -64,8 +66,8 @@ def _npy(pts, rows):
 
 def _zip(name, payload, rng, lie):
     buf = io.BytesIO()
-    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:
-        z.writestr(name, payload)
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:  # a fixed time stamp: the same bytes every run
+        z.writestr(zipfile.ZipInfo(name, (2024, 1, 1, 0, 0, 0)), payload, zipfile.ZIP_DEFLATED)
     data = bytearray(buf.getvalue())
     if lie:  # one size field of the local header or the central directory says something else
         where = data.rfind(b"PK\x01\x02") + int(rng.choice([20, 24])) if rng.random() < 0.5 else int(
@@ -109,7 +111,8 @@ def case(k: int):
     elif fmt == "npz":
         data = _zip("points.npy", _npy(pts, n + d), rng, kind == "zip-lie")
     elif fmt == "bin":
-        xyzi = np.hstack([pts, rng.uniform(0, 1, (n, 1))]).astype("<f4")
+        inten = np.round(rng.uniform(0, 1, (n, 1)), 2) if rng.random() < 0.5 else rng.integers(0, 256, (n, 1))
+        xyzi = np.hstack([pts, inten]).astype("<f4")  # KITTI's [0, 1] (in 0.01 steps) or 8-bit counts
         data = (xyzi[:n + d] if d < 0 else xyzi).tobytes() + (b"\x00" * 16 * d if d > 0 else b"")
         if kind == "layout":
             data = pts.astype(rng.choice(["<f4", "<f8"])).tobytes()
@@ -133,6 +136,9 @@ def case(k: int):
         data = data[:len(data) - int(rng.integers(1, 9))]
     if kind == "append":
         data = data + bytes(rng.integers(0, 256, int(rng.integers(3, 20)), dtype=np.uint8))
+        if fmt == "bin" and len(data) % 16 == 0:  # no header, no terminator: 16 bytes more are one point more
+            kind = "append (a whole row: the file holds one point more, must read it or refuse)"
+            pts = np.frombuffer(data, "<f4").reshape(-1, 4)[:, :3].astype(np.float64)
     ext = "." + fmt[:3]
     return fmt, kind, ext, data, pts
 
@@ -170,10 +176,16 @@ def main(argv=None) -> int:
     ap.add_argument("--start", type=int, default=0)
     args = ap.parse_args(argv)
     counts, bad, t0 = Counter(), [], time.perf_counter()
+    rss0, slowest, grew = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, (0.0, None), (0, None)
+    last_rss = rss0
     with tempfile.TemporaryDirectory() as tmp:
         for k in range(args.start, args.start + args.cases):
             fmt, kind, ext, data, ref = case(k)
+            t = time.perf_counter()
             res = outcome(Path(tmp) / f"c{ext}", data, ref)
+            slowest = max(slowest, (time.perf_counter() - t, k))
+            rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+            grew, last_rss = max(grew, (rss - last_rss, k)), rss
             key = res if not res.startswith("traceback") else "traceback"
             counts[fmt, key] += 1
             counts["all", key] += 1
@@ -184,7 +196,9 @@ def main(argv=None) -> int:
         print(f"{fmt:11s} " + "  ".join(f"{key} {v:5d}" for key, v in row.items()))
     for b in bad[:20]:
         print("case", *b)
-    print(f"{args.cases} cases in {time.perf_counter() - t0:.0f} s")
+    print(f"{args.cases} cases in {time.perf_counter() - t0:.0f} s; slowest case {slowest[1]}: {slowest[0]:.2f} s; "
+          f"peak RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB (after the imports "
+          f"{rss0 / 1024:.0f} MB; files under 1 KB each; the largest rise, {grew[0] / 1024:.0f} MB, at case {grew[1]})")
     return 1 if bad else 0
 
 

@@ -1,5 +1,6 @@
 """Issue 24, one test per case of the adversarial pass: readers that read the right points or refuse in one line,
 the resource budget, register's numeric guards, and the viewer's bad addresses (each exits within 5 s)."""
+import io
 import struct
 import subprocess
 import sys
@@ -8,6 +9,7 @@ import zipfile
 
 import numpy as np
 import pytest
+from helpers import DATA, needs_data
 
 import qreg3d
 from qreg3d.cli import main
@@ -42,6 +44,23 @@ def test_binary_ply_with_faces_and_a_wrong_vertex_count(tmp_path, delta):
     refused(f, "truncated PLY|after the end of the PLY elements|PLY element 'face'")
 
 
+def test_binary_ply_face_indices_must_name_declared_vertices(tmp_path):
+    """Vertex bytes walked as faces can line up with the body's end (4 in 40 000 fuzz cases did): the indices
+    they give are checked against the vertex count."""
+    f = tmp_path / "m.ply"
+    faces = np.zeros(5, [("n", "u1"), ("v", "<i4", (3,))])
+    faces["n"], faces["v"] = 3, [[0, 1, 200]] * 5  # vertex 200 of 200
+    head = (f"ply\nformat binary_little_endian 1.0\nelement vertex 200\n{PLY_XYZ}"
+            "element face 5\nproperty list uchar int vertex_indices\nend_header\n")
+    f.write_bytes(head.encode() + PTS.astype("<f4").tobytes() + faces.tobytes())
+    refused(f, "PLY element 'face' references vertex 200, the header declares 200 vertices")
+    faces["n"][1:] = 4  # mixed polygon sizes: the entry-by-entry walk checks too
+    rows = [bytes([3]) + np.array([0, 1, 2], "<i4").tobytes()] + [bytes([4]) + np.array([0, 1, 2, -1],
+                                                                                          "<i4").tobytes()]
+    f.write_bytes(head.encode() + PTS.astype("<f4").tobytes() + b"".join(rows * 2 + rows[:1]))
+    refused(f, "references vertex -1")
+
+
 def test_ascii_ply_with_fewer_vertices_than_declared_before_faces(tmp_path):
     f = tmp_path / "a.ply"
     f.write_text(f"ply\nformat ascii 1.0\nelement vertex 4\n{PLY_XYZ}element face 1\n"
@@ -74,6 +93,29 @@ def test_kitti_bin_of_another_layout_is_refused_with_a_hint(tmp_path, dtype):
     good = np.hstack([PTS, RNG.uniform(0, 1, (200, 1))]).astype("<f4")
     good.tofile(f)
     np.testing.assert_array_equal(read_points(f), good[:, :3].astype(np.float64))
+
+
+def test_kitti_bin_layout_is_decided_from_evidence(tmp_path):
+    """The fuzz campaign's one silent wrong read: xyz-only float32 whose every 4th value passed [0, 65535]."""
+    f = tmp_path / "000000.bin"
+    np.abs(PTS).astype("<f4").tofile(f)  # every 4th value >= 0: the old range check read 150 points of garbage
+    refused(f, r"intensities are neither in \[0, 1\] .* \(it reads as plausible float32 x y z")
+    np.abs(PTS / 20).clip(0, 1).astype("<f4").tofile(f)  # a unit-cube cloud: every value could be an intensity
+    refused(f, "ambiguous: it reads as plausible x y z intensity and as plausible float32 x y z")
+    np.round(PTS).astype("<f4").tofile(f)  # a voxel grid: whole numbers could be intensity counts
+    refused(f, "ambiguous|intensities are neither")
+    counts = np.hstack([PTS, RNG.integers(0, 256, (200, 1))]).astype("<f4")  # 8-bit counts (200 % 3 != 0 ...)
+    counts[:198].tofile(f)  # ... and 198 % 3 == 0: the float32 x y z reading is weighed and loses
+    np.testing.assert_array_equal(read_points(f), counts[:198, :3].astype(np.float64))
+
+
+@needs_data
+def test_real_kitti_scans_with_a_point_count_divisible_by_3_read(tmp_path):
+    """All three shared scans hold 3k points (also a valid float32 x y z size): the intensity column decides."""
+    for f in sorted(DATA.glob("kitti/seq00_scans/*.bin")):
+        raw = np.fromfile(f, "<f4").reshape(-1, 4)
+        assert len(raw) % 3 == 0
+        np.testing.assert_array_equal(read_points(f), raw[:, :3].astype(np.float64))
 
 
 def test_timedelta_npy_and_python_number_syntax_are_refused(tmp_path):
@@ -151,6 +193,29 @@ def test_npz_of_zeros_over_the_byte_budget(tmp_path):
     with overrides(max_bytes=4 << 20):
         assert "more than the 4194304 one file may expand to" in _timed(read_points, f)
     assert len(read_points(f)) == 400_000
+
+
+def test_npz_of_2_gb_of_zeros_at_the_default_budget(tmp_path):
+    """The issue's own case: a ~2 MB .npz holding 2 GB of zeros (written in chunks: never 2 GB in memory here)."""
+    import tracemalloc
+
+    f, n = tmp_path / "zeros.npz", (2 << 30) // 24
+    head = io.BytesIO()
+    np.lib.format.write_array_header_1_0(head, {"descr": "<f8", "fortran_order": False, "shape": (n, 3)})
+    with zipfile.ZipFile(f, "w", zipfile.ZIP_DEFLATED) as z, z.open("points.npy", "w", force_zip64=True) as m:
+        m.write(head.getvalue())
+        chunk = bytes(64 << 20)
+        for _ in range(n * 24 // len(chunk)):
+            m.write(chunk)
+        m.write(bytes(n * 24 % len(chunk)))
+    assert f.stat().st_size < 4 << 20
+    tracemalloc.start()
+    try:
+        msg = _timed(read_points, f)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert "more than the 1073741824 one file may expand to" in msg and peak < 500e6
 
 
 def test_points_budget(tmp_path):

@@ -209,10 +209,7 @@ def _bench(args) -> int:
         check_address(args.host, args.port, args.allow_remote)
         serve(**view_pair(cfg, args.view), host=args.host, port=args.port, allow_remote=args.allow_remote)
         return 0
-    try:
-        run(cfg)
-    except KeyboardInterrupt:
-        return 130
+    run(cfg)  # Ctrl-C: KeyboardInterrupt after the tables of the pairs done so far (main says so, status 130)
     print(f"\nwrote {cfg.out}/config.json, run.json, table.md, table.csv, stages.md, cdf.png, pairs/, pictures/")
     return 0
 
