@@ -69,31 +69,39 @@ def _degenerate(timings) -> Estimate:
                             "returning the identity")
 
 
-class RANSAC:
-    """3-point RANSAC with Kabsch, exhaustive scoring and a least-squares refit on the best inlier set."""
+class _FromRansacHypotheses:
+    """What RANSAC and RL share: seeded 3-point hypotheses scored on every match, a final pose from ``_finish``,
+    and the runner-up evidence of the trust step."""
 
     min_correspondences = 3
+
+    def estimate(self, problem: Problem, options) -> Estimate:
+        out, weights, timings = ransac_hypotheses(problem, options)
+        if out is None:
+            return _degenerate(timings)
+        R, t, scores = out
+        best_R, best_t, diagnostics = self._finish(problem, options, R, t, scores, weights, timings)
+        support, runner_up = support_and_runner_up(R, t, scores.support, best_R, best_t, problem.p, problem.q,
+                                                   problem.threshold, weights)
+        return Estimate(best_R, best_t, len(R), timings, diagnostics, support=support, runner_up=runner_up)
+
+
+class RANSAC(_FromRansacHypotheses):
+    """3-point RANSAC with Kabsch, exhaustive scoring and a least-squares refit on the best inlier set."""
 
     def __init__(self, name: str = "ransac", default_iterations: int = 50_000):
         self.name = name
         self.Options = options_with_defaults(RANSACOptions, iterations=default_iterations)  # this variant's cap
 
-    def estimate(self, problem: Problem, options: RANSACOptions) -> Estimate:
-        out, weights, timings = ransac_hypotheses(problem, options)
-        if out is None:
-            return _degenerate(timings)
-        R, t, scores = out
+    def _finish(self, problem, options, R, t, scores, weights, timings):
         with timed(timings, "refit"):
             best_R, best_t = R[scores.best], t[scores.best]
             inl = squared_residuals(best_R, best_t, problem.p, problem.q) < problem.threshold**2
             if inl.sum() >= 3:  # final least-squares polish on the inliers of the best hypothesis
                 w = None if weights is None or weights[inl].sum() <= 0 else weights[inl]
                 best_R, best_t = kabsch(problem.p[inl], problem.q[inl], w)
-        diagnostics = {"best_support": float(scores.support[scores.best]), "refit_inliers": int(inl.sum()),
-                       "median_support": float(np.median(scores.support))}
-        support, runner_up = support_and_runner_up(R, t, scores.support, best_R, best_t, problem.p, problem.q,
-                                                   problem.threshold, weights)
-        return Estimate(best_R, best_t, len(R), timings, diagnostics, support=support, runner_up=runner_up)
+        return best_R, best_t, {"best_support": float(scores.support[scores.best]), "refit_inliers": int(inl.sum()),
+                                "median_support": float(np.median(scores.support))}
 
 
 @dataclass
@@ -108,20 +116,15 @@ def target_normals(problem: Problem) -> np.ndarray:
     return local_frames(fit_local_quadrics(problem.target[problem.neighbours("target")], problem.q)).normals
 
 
-class RL:
+class RL(_FromRansacHypotheses):
     """The paper's RL ablation: RANSAC hypotheses, then exactly qreg's local optimisation."""
 
     Options = RLOptions
-    min_correspondences = 3
 
     def __init__(self, name: str = "rl"):
         self.name = name
 
-    def estimate(self, problem: Problem, options: RLOptions) -> Estimate:
-        out, weights, timings = ransac_hypotheses(problem, options)
-        if out is None:
-            return _degenerate(timings)
-        R, t, scores = out
+    def _finish(self, problem, options, R, t, scores, weights, timings):
         with timed(timings, "surfaces"):
             normals = target_normals(problem)
         with timed(timings, "local_optimisation"):
@@ -129,8 +132,6 @@ class RL:
                                                              problem.q, normals, problem.threshold, weights, options,
                                                              problem.seed)
         diagnostics.update(best_support=float(scores.support[scores.best]))
-        support, runner_up = support_and_runner_up(R, t, scores.support, lo.R, lo.t, problem.p, problem.q,
-                                                   problem.threshold, weights)
-        return Estimate(lo.R, lo.t, len(R), timings, diagnostics, support=support, runner_up=runner_up)
+        return lo.R, lo.t, diagnostics
 
 __all__ = ["RANSAC", "RANSACOptions", "RL", "RLOptions", "ransac_hypotheses", "sample_hypotheses", "target_normals"]
