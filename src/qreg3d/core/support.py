@@ -96,6 +96,31 @@ def _count_agreeing(h, c, thr2, w32, support, rows=None, *, cos_min, profile=Fal
         support[r] += np.bincount(i, weights=agree if w32 is None else agree * w32[j], minlength=n)
 
 
+def _race(h, c, thr2, w32, H: int, K: int, cos_min: float, profile: bool, sequential: bool, seed: int):
+    """(support (H,), exact (H,) bool) of :func:`score_hypotheses_normals`: the sequential race on
+    normal-consistent counts (``sequential``), or every hypothesis counted on all K matches."""
+    count = partial(_count_agreeing, cos_min=np.float32(cos_min), profile=profile)
+    if sequential and K > 2 * scoring.SEQUENTIAL_FIRST and H > scoring.SEQUENTIAL_KEEP:
+        # the race runs on normal-consistent counts: profile weights (~0.2 per chance inlier) shrink the counts
+        # and with them the drop test's power (4 s instead of 0.5 s at 5 % inliers); the survivors are then
+        # counted with the profile on all K
+        order = np.random.default_rng(seed).permutation(K)
+        support, seen = scoring._sequential_counts(h, c[:, order], thr2, None if w32 is None else w32[order],
+                                                   scoring.SEQUENTIAL_FIRST, scoring.SEQUENTIAL_KEEP,
+                                                   scoring.SEQUENTIAL_Z,
+                                                   count=partial(_count_agreeing, cos_min=np.float32(cos_min)))
+        exact = seen == K
+        support[~exact] *= K / seen[~exact]
+        if profile:
+            rows = np.flatnonzero(exact)
+            support[rows] = 0.0
+            count(h, c, thr2, w32, support, rows)
+    else:
+        support, exact = np.zeros(H), np.ones(H, dtype=bool)
+        count(h, c, thr2, w32, support)
+    return support, exact
+
+
 def score_hypotheses_normals(R, t, p, q, n_p, n_q, threshold: float, weights=None, *, cos_min: float,
                              profile: bool = False, sequential: bool = False, seed: int = 0) -> Scores:
     """Normal-consistent support of H hypotheses on K correspondences; deterministic.
@@ -129,25 +154,7 @@ def score_hypotheses_normals(R, t, p, q, n_p, n_q, threshold: float, weights=Non
     h = np.concatenate([h, R.reshape(-1, 9).astype(np.float32)], axis=1)
     c = np.concatenate([c, _normal_columns(n_p, n_q, np.float32)], axis=0)
     thr2, w32 = np.float32(threshold**2), None if weights is None else np.asarray(weights, dtype=np.float32)
-    count = partial(_count_agreeing, cos_min=np.float32(cos_min), profile=profile)
-    if sequential and K > 2 * scoring.SEQUENTIAL_FIRST and H > scoring.SEQUENTIAL_KEEP:
-        # the race runs on normal-consistent counts: profile weights (~0.2 per chance inlier) shrink the counts
-        # and with them the drop test's power (4 s instead of 0.5 s at 5 % inliers); the survivors are then
-        # counted with the profile on all K
-        order = np.random.default_rng(seed).permutation(K)
-        support, seen = scoring._sequential_counts(h, c[:, order], thr2, None if w32 is None else w32[order],
-                                                   scoring.SEQUENTIAL_FIRST, scoring.SEQUENTIAL_KEEP,
-                                                   scoring.SEQUENTIAL_Z,
-                                                   count=partial(_count_agreeing, cos_min=np.float32(cos_min)))
-        exact = seen == K
-        support[~exact] *= K / seen[~exact]
-        if profile:
-            rows = np.flatnonzero(exact)
-            support[rows] = 0.0
-            count(h, c, thr2, w32, support, rows)
-    else:
-        support, exact = np.zeros(H), np.ones(H, dtype=bool)
-        count(h, c, thr2, w32, support)
+    support, exact = _race(h, c, thr2, w32, H, K, cos_min, profile, sequential, seed)
     # exact float64 re-score of the top candidates (as score_hypotheses: no choice hangs on float32 rounding)
     slack = 1.0 if weights is None else 1e-3 * support[exact].max() + 1e-6
     top = np.flatnonzero(exact & (support >= support[exact].max() - slack))[:256]
