@@ -152,133 +152,160 @@ class QReg:
             self.Options = options_with_defaults(QRegOptions, two_point="off")
 
     def estimate(self, problem: Problem, options: QRegOptions) -> Estimate:
-        if options.signs not in ("enumerate", "moments"):
-            raise ValueError(f"signs must be 'enumerate' or 'moments', got {options.signs!r}")
-        if options.scoring not in ("sequential", "exhaustive"):
-            raise ValueError(f"scoring must be 'sequential' or 'exhaustive', got {options.scoring!r}")
-        if options.two_point not in TWO_POINT_MODES:
-            raise ValueError(f"two_point must be one of {', '.join(TWO_POINT_MODES)}, got {options.two_point!r}")
-        for name in ("two_point_anchors", "two_point_neighbours"):
-            value = getattr(options, name)
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
-                raise ValueError(f"{name} must be an integer >= 0, got {value!r}")
-        if options.support not in SUPPORT_MODES:
-            raise ValueError(f"support must be one of {', '.join(SUPPORT_MODES)}, got {options.support!r}")
-        angle = options.support_angle
-        if isinstance(angle, bool) or not isinstance(angle, (int, float, np.number)) or not 0 < angle <= 90:
-            raise ValueError(f"support_angle must be a number of degrees in (0, 90], got {angle!r}")
-        below = options.two_point_below
-        if isinstance(below, bool) or not isinstance(below, (int, float, np.number)) or not below >= 0:
-            raise ValueError(f"two_point_below must be a number >= 0 (inf: always), got {below!r}")
+        _check_options(options)
         timings = {}
         warmup = kernels.warmup()  # the first call in a process: numba's import and compile / cache load
         if warmup:
             timings["warmup"] = warmup
         with timed(timings, "surfaces"):  # section 3.1: a local frame at both ends of every match
             fr = correspondence_frames(problem, options.signs, self.frames)
-
         with timed(timings, "hypotheses"):  # section 3.2: usable frames only, one pose per match and sign pattern
-            ok_p, ok_q = (distinct_spectrum(fr.gap_p, options.distinct_tol),
-                          distinct_spectrum(fr.gap_q, options.distinct_tol))
-            tol = DEFAULT_SPECTRUM_TOL[self.frames] if options.spectrum_tol is None else options.spectrum_tol
-            ok_motion = consistent_spectra(fr.eig_p, fr.eig_q, tol)
-            valid = np.flatnonzero(ok_p & ok_q & ok_motion)
-            diagnostics = {
-                "num_correspondences": len(problem.p),
-                "dropped_degenerate_source": int((~ok_p).sum()),
-                "dropped_degenerate_target": int((ok_p & ~ok_q).sum()),
-                "dropped_motion_prior": int((ok_p & ok_q & ~ok_motion).sum()),
-                "num_valid": len(valid),
-            }
-            if len(valid) == 0:
-                return Estimate(np.eye(3), np.zeros(3), 0, timings, diagnostics,
-                                message="no correspondence has a usable local frame (every patch is degenerate, "
-                                        "e.g. planar or cylindrical, or fails the motion prior); returning the "
-                                        "identity. Q-REG needs curved surfaces: for planar scenes use a method "
-                                        "that needs only point positions, e.g. method='sc2pcr' or 'ransac'")
-            signs = PROPER_SIGNS if options.signs == "enumerate" else PROPER_SIGNS[:1]
-            R, t, corr = hypotheses_from_frames(problem.p[valid], problem.q[valid],
-                                                fr.axes_p[valid], fr.axes_q[valid], signs)
-
-        weights = problem.weights(options.use_scores)
-        cos_min = float(np.cos(np.radians(options.support_angle)))
-
-        def score(R, t):  # section 3.3's support; "normals": an inlier's quadric normals must agree (core/support)
-            if options.support != "distance":
-                return score_hypotheses_normals(R, t, problem.p, problem.q, fr.normals_p, fr.normals_q,
-                                                problem.threshold, weights, cos_min=cos_min,
-                                                profile=options.support == "normals-profile",
-                                                sequential=options.scoring == "sequential", seed=problem.seed)
-            return score_hypotheses(R, t, problem.p, problem.q, problem.threshold, weights,
-                                    sequential=options.scoring == "sequential", seed=problem.seed)
-
+            search, R, t, anchors = _one_point_hypotheses(problem, options, fr, self.frames)
+        if R is None:
+            return Estimate(np.eye(3), np.zeros(3), 0, timings, search.diagnostics,
+                            message="no correspondence has a usable local frame (every patch is degenerate, "
+                                    "e.g. planar or cylindrical, or fails the motion prior); returning the "
+                                    "identity. Q-REG needs curved surfaces: for planar scenes use a method "
+                                    "that needs only point positions, e.g. method='sc2pcr' or 'ransac'")
+        diagnostics = search.diagnostics
         with timed(timings, "scoring"):  # section 3.3: support of every hypothesis, the best one
-            scores = score(R, t)
+            scores = search.score(R, t)
             best_R, best_t = R[scores.best], t[scores.best]
-        anchors = valid[corr]  # correspondence each hypothesis maps exactly (a two-point one: its first match)
-        w_max = 1.0 if weights is None else max(float(np.max(weights)), 1e-300)
-
-        def with_two_point(R, t, anchors, scores):
-            """The hypotheses plus the two-point ones (QRegOptions.two_point), scored; merged (R, t, anchors, scores)."""
-            R2, t2, pairs = two_point_hypotheses(problem, fr, ~(ok_p & ok_q), anchors, scores.support, options)
-            diagnostics["two_point_hypotheses"] = len(R2)
-            if not len(R2):
-                return R, t, anchors, scores
-            s2 = score(R2, t2)
-            return (np.concatenate([R, R2]), np.concatenate([t, t2]), np.concatenate([anchors, pairs[:, 0]]),
-                    merge_scores(scores, s2))
-
         # Gate (two_point_below): the pairs only where the search found little support -- after the LO for qreg
         # (at 0.5-5 % inliers it has found the pose, and the pairs only cost time: docs/quality.md), on the best
         # one-point hypothesis for q.
-        two_point = options.two_point != "off"
-        if two_point and not self.local_optimisation and scores.support[scores.best] / w_max < options.two_point_below:
+        if (options.two_point != "off" and not self.local_optimisation
+                and scores.support[scores.best] / search.w_max < options.two_point_below):
             with timed(timings, "two_point"):
-                R, t, anchors, scores = with_two_point(R, t, anchors, scores)
+                R, t, anchors, scores = search.with_two_point(R, t, anchors, scores)
                 best_R, best_t = R[scores.best], t[scores.best]
         diagnostics.update(best_correspondence=int(anchors[scores.best]),
                            best_support=float(scores.support[scores.best]),
                            median_support=float(np.median(scores.support)),
                            exactly_scored=int(scores.exact.sum()))
-
         if self.local_optimisation:
-            residuals = (NormalGatedResiduals(problem.p, problem.q, fr.normals_p, fr.normals_q, cos_min,
-                                              problem.threshold if options.support == "normals-profile" else None)
-                         if options.support != "distance" else None)  # the LO's inlier sets and costs alike
-            # the gates count normal-consistent inliers then: scaled by the share of true ones that pass
-            gate_share = 1.0 if options.support == "distance" else options.support_gate_share
-            lo_options = options if gate_share == 1.0 else dataclasses.replace(
-                options, lo_anchored_below=options.lo_anchored_below * gate_share)
-
-            def lo_from(R, t, anchors, scores):
-                return multi_start_local_optimisation(R, t, scores.support, scores.best, problem.p, problem.q,
-                                                      fr.normals_q, problem.threshold, weights, lo_options,
-                                                      problem.seed, anchors=anchors, normals_p=fr.normals_p,
-                                                      residuals=residuals)
-
-            with timed(timings, "local_optimisation"):  # section 3.3: LO from the best distinct hypotheses
-                lo, lo_diag = lo_from(R, t, anchors, scores)
-            if two_point and lo.support / w_max < options.two_point_below * gate_share:
-                with timed(timings, "two_point"):  # the LO again, its starts now from both kinds of hypotheses
-                    R, t, anchors, scores = with_two_point(R, t, anchors, scores)
-                    lo2, lo2_diag = lo_from(R, t, anchors, scores)
-                    diagnostics["two_point_used"] = bool(lo2.cost < lo.cost)  # lower MSAC cost wins
-                    if lo2.cost < lo.cost:
-                        lo, lo_diag = lo2, lo2_diag
-            best_R, best_t = lo.R, lo.t
-            diagnostics.update(lo_diag)
-            if options.support != "distance" and options.support_polish:
-                best_R, best_t, diagnostics["support_polished"] = distance_polish(
-                    best_R, best_t, problem.p, problem.q, fr.normals_p, fr.normals_q, problem.threshold, weights,
-                    cos_min=cos_min, profile=options.support == "normals-profile")
+            best_R, best_t, R, t, scores = search.local_optimisation(R, t, anchors, scores, timings)
         # The strongest hypothesis that disagrees with the final pose estimates what a wrong pose reaches by
         # chance on this input; api.register turns the margin into the calibrated confidence.
         with timed(timings, "runner_up"):
             support, runner_up = support_and_runner_up(R, t, scores.support, best_R, best_t, problem.p, problem.q,
-                                                       problem.threshold, weights)
+                                                       problem.threshold, search.weights)
         diagnostics.update(runner_up_support=runner_up, support=support)
         return Estimate(best_R, best_t, len(R), timings, diagnostics, support=support, runner_up=runner_up)
 
+
+def _check_options(options: QRegOptions) -> None:
+    """ValueError naming the first option of qreg / q outside its range."""
+    if options.signs not in ("enumerate", "moments"):
+        raise ValueError(f"signs must be 'enumerate' or 'moments', got {options.signs!r}")
+    if options.scoring not in ("sequential", "exhaustive"):
+        raise ValueError(f"scoring must be 'sequential' or 'exhaustive', got {options.scoring!r}")
+    if options.two_point not in TWO_POINT_MODES:
+        raise ValueError(f"two_point must be one of {', '.join(TWO_POINT_MODES)}, got {options.two_point!r}")
+    for name in ("two_point_anchors", "two_point_neighbours"):
+        value = getattr(options, name)
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+            raise ValueError(f"{name} must be an integer >= 0, got {value!r}")
+    if options.support not in SUPPORT_MODES:
+        raise ValueError(f"support must be one of {', '.join(SUPPORT_MODES)}, got {options.support!r}")
+    angle = options.support_angle
+    if isinstance(angle, bool) or not isinstance(angle, (int, float, np.number)) or not 0 < angle <= 90:
+        raise ValueError(f"support_angle must be a number of degrees in (0, 90], got {angle!r}")
+    below = options.two_point_below
+    if isinstance(below, bool) or not isinstance(below, (int, float, np.number)) or not below >= 0:
+        raise ValueError(f"two_point_below must be a number >= 0 (inf: always), got {below!r}")
+
+
+def _one_point_hypotheses(problem: Problem, options: QRegOptions, fr: PatchFrames, frames: str):
+    """Section 3.2: the matches whose frames are usable (distinct spectra, consistent motion) and their poses.
+    Returns (the :class:`_Search` of this estimate, R (H, 3, 3), t (H, 3), anchors (H,)); R is None when no
+    match is usable."""
+    ok_p, ok_q = distinct_spectrum(fr.gap_p, options.distinct_tol), distinct_spectrum(fr.gap_q, options.distinct_tol)
+    tol = DEFAULT_SPECTRUM_TOL[frames] if options.spectrum_tol is None else options.spectrum_tol
+    ok_motion = consistent_spectra(fr.eig_p, fr.eig_q, tol)
+    valid = np.flatnonzero(ok_p & ok_q & ok_motion)
+    diagnostics = {
+        "num_correspondences": len(problem.p),
+        "dropped_degenerate_source": int((~ok_p).sum()),
+        "dropped_degenerate_target": int((ok_p & ~ok_q).sum()),
+        "dropped_motion_prior": int((ok_p & ok_q & ~ok_motion).sum()),
+        "num_valid": len(valid),
+    }
+    search = _Search(problem, options, fr, ~(ok_p & ok_q), diagnostics)
+    if len(valid) == 0:
+        return search, None, None, None
+    signs = PROPER_SIGNS if options.signs == "enumerate" else PROPER_SIGNS[:1]
+    R, t, corr = hypotheses_from_frames(problem.p[valid], problem.q[valid], fr.axes_p[valid], fr.axes_q[valid],
+                                        signs)
+    return search, R, t, valid[corr]  # anchors: the match each hypothesis maps exactly
+
+
+class _Search:
+    """What the scoring, two-point and local-optimisation steps of one qreg / q estimate share."""
+
+    def __init__(self, problem: Problem, options: QRegOptions, fr: PatchFrames, degenerate, diagnostics: dict):
+        self.problem, self.options, self.fr, self.degenerate, self.diagnostics = (problem, options, fr, degenerate,
+                                                                                  diagnostics)
+        self.weights = problem.weights(options.use_scores)
+        self.cos_min = float(np.cos(np.radians(options.support_angle)))
+        self.w_max = 1.0 if self.weights is None else max(float(np.max(self.weights)), 1e-300)
+
+    def score(self, R, t):
+        """Section 3.3's support; "normals": an inlier's quadric normals must agree (core/support)."""
+        problem, options = self.problem, self.options
+        if options.support != "distance":
+            return score_hypotheses_normals(R, t, problem.p, problem.q, self.fr.normals_p, self.fr.normals_q,
+                                            problem.threshold, self.weights, cos_min=self.cos_min,
+                                            profile=options.support == "normals-profile",
+                                            sequential=options.scoring == "sequential", seed=problem.seed)
+        return score_hypotheses(R, t, problem.p, problem.q, problem.threshold, self.weights,
+                                sequential=options.scoring == "sequential", seed=problem.seed)
+
+    def with_two_point(self, R, t, anchors, scores):
+        """The hypotheses plus the two-point ones (QRegOptions.two_point), scored; merged (R, t, anchors, scores)."""
+        R2, t2, pairs = two_point_hypotheses(self.problem, self.fr, self.degenerate, anchors, scores.support,
+                                             self.options)
+        self.diagnostics["two_point_hypotheses"] = len(R2)
+        if not len(R2):
+            return R, t, anchors, scores
+        s2 = self.score(R2, t2)
+        return (np.concatenate([R, R2]), np.concatenate([t, t2]), np.concatenate([anchors, pairs[:, 0]]),
+                merge_scores(scores, s2))
+
+    def local_optimisation(self, R, t, anchors, scores, timings):
+        """Section 3.3: the LO from the best distinct hypotheses, then, where its support is low, again with the
+        two-point hypotheses; returns (best R, best t, and the hypotheses R, t, scores the runner-up reads)."""
+        problem, options, fr, diagnostics = self.problem, self.options, self.fr, self.diagnostics
+        residuals = (NormalGatedResiduals(problem.p, problem.q, fr.normals_p, fr.normals_q, self.cos_min,
+                                          problem.threshold if options.support == "normals-profile" else None)
+                     if options.support != "distance" else None)  # the LO's inlier sets and costs alike
+        # the gates count normal-consistent inliers then: scaled by the share of true ones that pass
+        gate_share = 1.0 if options.support == "distance" else options.support_gate_share
+        lo_options = options if gate_share == 1.0 else dataclasses.replace(
+            options, lo_anchored_below=options.lo_anchored_below * gate_share)
+
+        def lo_from(R, t, anchors, scores):
+            return multi_start_local_optimisation(R, t, scores.support, scores.best, problem.p, problem.q,
+                                                  fr.normals_q, problem.threshold, self.weights, lo_options,
+                                                  problem.seed, anchors=anchors, normals_p=fr.normals_p,
+                                                  residuals=residuals)
+
+        with timed(timings, "local_optimisation"):
+            lo, lo_diag = lo_from(R, t, anchors, scores)
+        if options.two_point != "off" and lo.support / self.w_max < options.two_point_below * gate_share:
+            with timed(timings, "two_point"):  # the LO again, its starts now from both kinds of hypotheses
+                R, t, anchors, scores = self.with_two_point(R, t, anchors, scores)
+                lo2, lo2_diag = lo_from(R, t, anchors, scores)
+                diagnostics["two_point_used"] = bool(lo2.cost < lo.cost)  # lower MSAC cost wins
+                if lo2.cost < lo.cost:
+                    lo, lo_diag = lo2, lo2_diag
+        best_R, best_t = lo.R, lo.t
+        diagnostics.update(lo_diag)
+        if options.support != "distance" and options.support_polish:
+            best_R, best_t, diagnostics["support_polished"] = distance_polish(
+                best_R, best_t, problem.p, problem.q, fr.normals_p, fr.normals_q, problem.threshold, self.weights,
+                cos_min=self.cos_min, profile=options.support == "normals-profile")
+        return best_R, best_t, R, t, scores
 
 def two_point_hypotheses(problem: Problem, fr: PatchFrames, degenerate, anchors, support, options: QRegOptions):
     """Two-correspondence poses of oriented points (``QRegOptions.two_point``), ~linear in K.
