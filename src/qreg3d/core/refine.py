@@ -3,8 +3,7 @@ section 3.3 ("Inference Time": local re-sampling and re-fitting of inliers on po
 after Lebeda et al. 2012, "Fixing the locally optimized RANSAC").
 
 ``kabsch`` is array-API code (numpy or torch, differentiable); the rest is numpy inference code, batched over
-poses: the local optimisation refits all its starts at once (one (S, K) array per quantity, a weight of 0 leaving
-a match out) instead of looping in Python over starts and inlier subsets (docs/speed.md).
+poses: the LO refits all its starts at once (one (S, K) array per quantity) instead of looping (docs/speed.md).
 """
 from __future__ import annotations
 
@@ -275,6 +274,28 @@ def _rotation_from_cov(M):
     return np.matmul(V * np.stack([np.ones_like(d), np.ones_like(d), d], axis=-1)[:, None, :], Ut)
 
 
+def _anchor_matches(a, p, q, pp, qq, threshold: float, w_m, Onn):
+    """Each anchor's length-consistent matches as (S, m) rows (padding: weight 0): AB vec(a b^T), aabb |a|^2 + |b|^2,
+    dist |p_j - p_a|, weights, NN vec(n_q n_p^T) (a, b: the matches about the anchor; distances per distinct anchor)."""
+    ua, inv = np.unique(a, return_inverse=True)
+    pu, qu = p[ua], q[ua]
+    dA = np.sqrt(np.maximum(pp[None] - 2 * pu @ p.T + np.einsum("si,si->s", pu, pu)[:, None], 0.0))
+    dB = np.sqrt(np.maximum(qq[None] - 2 * qu @ q.T + np.einsum("si,si->s", qu, qu)[:, None], 0.0))
+    consistent = np.abs(dA - dB) < threshold
+    # gather each anchor's length-consistent matches into (U, m) (padding: weight 0), U = distinct anchors
+    m = max(int(consistent.sum(axis=1).max()), 1)
+    order_u = np.argsort(~consistent, axis=1, kind="stable")[:, :m]
+    A, B = p[order_u] - pu[:, None, :], q[order_u] - qu[:, None, :]  # (U, m, 3) about the anchor
+    # |R a - b|^2 = |a|^2 + |b|^2 - 2 vec(R^T) . vec(a b^T) and n_q^T R n_p = vec(R) . vec(n_q n_p^T): batched
+    # (S, m, 9) x (S, 9) products instead of small-matrix einsums
+    AB = (A[..., :, None] * B[..., None, :]).reshape(len(ua), m, 9)[inv]
+    aabb = (np.einsum("umi,umi->um", A, A) + np.einsum("umi,umi->um", B, B))[inv]
+    dist, order = np.take_along_axis(dA, order_u, axis=1)[inv], order_u[inv]
+    wm = np.where(np.take_along_axis(consistent, order_u, axis=1)[inv], w_m[order], 0.0)
+    NN = Onn[order]
+    return AB, aabb, dist, wm, NN
+
+
 def anchored_refinement(R, anchors, p, q, normals_p, normals_q, threshold: float, weights=None,
                         angles=ANCHOR_ANGLES, prior: float = 1.0):
     """Re-solve the rotation of one-point hypotheses about their anchor (docs/quality.md).
@@ -286,10 +307,8 @@ def anchored_refinement(R, anchors, p, q, normals_p, normals_q, threshold: float
     whose normals agree under R (``|n_q . R n_p| >= cos 30 deg``) and whose residual is below the distance-scaled
     radius ``tau + |p_j - p_a| sin(theta)`` (what a rotation error theta moves them by) re-solve R by the
     anchored Wahba problem ``min sum_j w_j |R (p_j - p_a) - (q_j - q_a)|^2`` (Tukey weights in the radius, plus
-    ``prior * tau^2`` times a pull towards the current R, which keeps one-inlier problems regular).
-    Only the length-consistent matches of each anchor take part (a few percent of K), so the cost is ~S K for
-    one distance test per match plus S times that few percent per angle; it runs on a fixed number S of top
-    hypotheses.
+    ``prior * tau^2`` times a pull towards the current R, which keeps one-inlier problems regular).  Only each
+    anchor's length-consistent matches (a few percent of K) take part: ~S K distance tests, S fixed.
 
     Args:
         R: (S, 3, 3) rotations; anchors: (S,) int index of each hypothesis' correspondence;
@@ -307,23 +326,7 @@ def anchored_refinement(R, anchors, p, q, normals_p, normals_q, threshold: float
     for s in range(0, len(R), ANCHOR_CHUNK):
         Rc, a = np.array(R[s:s + ANCHOR_CHUNK], dtype=np.float64), anchors[s:s + ANCHOR_CHUNK]
         pa, qa = p[a], q[a]
-        # distances to the anchor depend on the anchor only (its four sign patterns share them)
-        ua, inv = np.unique(a, return_inverse=True)
-        pu, qu = p[ua], q[ua]
-        dA = np.sqrt(np.maximum(pp[None] - 2 * pu @ p.T + np.einsum("si,si->s", pu, pu)[:, None], 0.0))
-        dB = np.sqrt(np.maximum(qq[None] - 2 * qu @ q.T + np.einsum("si,si->s", qu, qu)[:, None], 0.0))
-        consistent = np.abs(dA - dB) < threshold
-        # gather each anchor's length-consistent matches into (U, m) (padding: weight 0), U = distinct anchors
-        m = max(int(consistent.sum(axis=1).max()), 1)
-        order_u = np.argsort(~consistent, axis=1, kind="stable")[:, :m]
-        A, B = p[order_u] - pu[:, None, :], q[order_u] - qu[:, None, :]  # (U, m, 3) about the anchor
-        # |R a - b|^2 = |a|^2 + |b|^2 - 2 vec(R^T) . vec(a b^T) and n_q^T R n_p = vec(R) . vec(n_q n_p^T): batched
-        # (S, m, 9) x (S, 9) products instead of small-matrix einsums
-        AB = (A[..., :, None] * B[..., None, :]).reshape(len(ua), m, 9)[inv]
-        aabb = (np.einsum("umi,umi->um", A, A) + np.einsum("umi,umi->um", B, B))[inv]
-        dist, order = np.take_along_axis(dA, order_u, axis=1)[inv], order_u[inv]
-        wm = np.where(np.take_along_axis(consistent, order_u, axis=1)[inv], w_m[order], 0.0)
-        NN = Onn[order]
+        AB, aabb, dist, wm, NN = _anchor_matches(a, p, q, pp, qq, threshold, w_m, Onn)
 
         def residuals(Rc):
             return (np.maximum(aabb - 2 * np.matmul(AB, np.swapaxes(Rc, 1, 2).reshape(-1, 9, 1))[..., 0], 0.0),
