@@ -32,20 +32,27 @@ def _rotvec_matrix(v, out):
 
 
 @njit(cache=True)
-def _system(R, t, p, q, normals, w, plane_weight, A, b, c):
-    """Normal equations A (6, 6), b (6,) of one pose about the weighted centroid c (3,) of the moved points;
-    returns the weight sum."""
-    K = p.shape[0]
+def _moved_centroid(R, p, w, c):
+    """c (3,) = the w-weighted centroid of R p (the rows of weight 0 skipped); returns the weight sum."""
     sw = 0.0
     for a in range(3):
         c[a] = 0.0
-    for i in range(K):
+    for i in range(p.shape[0]):
         if w[i] != 0.0:
             sw += w[i]
             for a in range(3):
                 c[a] += w[i] * (R[a, 0] * p[i, 0] + R[a, 1] * p[i, 1] + R[a, 2] * p[i, 2])
     for a in range(3):
         c[a] /= max(sw, 1e-300)
+    return sw
+
+
+@njit(cache=True)
+def _system(R, t, p, q, normals, w, plane_weight, A, b, c):
+    """Normal equations A (6, 6), b (6,) of one pose about the weighted centroid c (3,) of the moved points;
+    returns the weight sum."""
+    K = p.shape[0]
+    sw = _moved_centroid(R, p, w, c)
     for a in range(6):
         b[a] = 0.0
         for d in range(6):
