@@ -21,6 +21,16 @@ LAB_FILES = {"test_bench.py", "test_executors.py", "test_report.py", "test_metri
              "test_loaders.py", "test_real_and_synthetic_pairs.py", "test_bench_records.py", "test_cli_trust.py"}
 
 
+@pytest.fixture(scope="session")
+def room():
+    """A synthetic room scan pair and K = 1000 GT + outlier matches at 5 % (the two-point and support tests)."""
+    from qreg3d.data.synthetic import correspondences_from_ground_truth, scan_pair
+
+    pair = scan_pair("room", overlap=0.6, seed=0, resolution=(160, 120))
+    corr, _ = correspondences_from_ground_truth(pair.source, pair.target, pair.transformation, 1000, 0.05)
+    return pair, corr
+
+
 def pytest_collection_modifyitems(items):
     for item in items:
         if "shared_data" in getattr(item, "fixturenames", ()):

@@ -6,7 +6,6 @@ from helpers import random_rotation
 import qreg3d
 from qreg3d.core.scoring import PoseResiduals, score_hypotheses
 from qreg3d.core.support import NormalGatedResiduals, normal_agreement, score_hypotheses_normals
-from qreg3d.data.synthetic import correspondences_from_ground_truth, scan_pair
 from qreg3d.lab.metrics import rotation_error
 
 
@@ -57,13 +56,6 @@ def test_gated_residuals():
     assert agree[0].all()
     np.testing.assert_array_equal(np.isinf(r2), ~agree)
     np.testing.assert_allclose(r2[agree], PoseResiduals(p, q)(R, t)[agree])
-
-
-@pytest.fixture(scope="module")
-def room():
-    pair = scan_pair("room", overlap=0.6, seed=0, resolution=(160, 120))
-    corr, _ = correspondences_from_ground_truth(pair.source, pair.target, pair.transformation, 1000, 0.05)
-    return pair, corr
 
 
 @pytest.mark.parametrize("support", ["distance", "normals", "normals-profile"])

@@ -4,7 +4,6 @@ import pytest
 from helpers import random_rotation
 
 import qreg3d
-from qreg3d.data.synthetic import correspondences_from_ground_truth, scan_pair
 from qreg3d.core.hypotheses import PAIR_SIGNS, hypotheses_from_oriented_pairs, oriented_pair_consistency
 from qreg3d.lab.metrics import rotation_error
 
@@ -105,13 +104,6 @@ def test_unknown_two_point_mode_is_an_error():
     x = rng.normal(size=(200, 3))
     with pytest.raises(ValueError, match="two_point"):
         qreg3d.register(x, x, np.c_[np.arange(50), np.arange(50)], method="qreg", two_point="all")
-
-
-@pytest.fixture(scope="module")
-def room():
-    pair = scan_pair("room", overlap=0.6, seed=0, resolution=(160, 120))
-    corr, _ = correspondences_from_ground_truth(pair.source, pair.target, pair.transformation, 1000, 0.05)
-    return pair, corr
 
 
 @pytest.mark.parametrize("mode", ["neighbours", "anchors", "both"])

@@ -17,7 +17,7 @@ from .frontend.clouds import ORIENT_VOXELS, match_clouds
 from .preprocess import median_spacing
 from .core.scoring import squared_residuals
 
-__all__ = ["THRESHOLD_SPACINGS", "RegistrationResult", "register", "register_clouds"]
+__all__ = ["THRESHOLD_SPACINGS", "RegistrationResult", "default_threshold", "register", "register_clouds"]
 
 THRESHOLD_SPACINGS = 5.0  # default inlier threshold = 5 x median point spacing (docs/design.md)
 
@@ -205,11 +205,23 @@ def _neighbours(k, source: np.ndarray, target: np.ndarray) -> int:
     return int(k)
 
 
+def default_threshold(source: np.ndarray, target: np.ndarray, trees=(None, None)) -> float:
+    """The default inlier threshold of :func:`register`: ``THRESHOLD_SPACINGS`` x the larger median point spacing
+    of source (N, 3) and target (M, 3) (``trees``: their kd-trees, if built).
+
+    Example:
+        >>> import numpy as np
+        >>> grid = np.stack(np.meshgrid(*[np.arange(10.0)] * 3), -1).reshape(-1, 3)  # spacing 1
+        >>> default_threshold(grid, grid)
+        5.0
+    """
+    return THRESHOLD_SPACINGS * max(median_spacing(source, trees[0]), median_spacing(target, trees[1]))
+
+
 def _inlier_threshold(inlier_threshold, source, target, trees) -> float:
     """The given threshold (positive, finite) or the default: ``THRESHOLD_SPACINGS`` x the larger median spacing."""
     if inlier_threshold is None:
-        inlier_threshold = THRESHOLD_SPACINGS * max(median_spacing(source, trees[0]),
-                                                    median_spacing(target, trees[1]))
+        inlier_threshold = default_threshold(source, target, trees)
         if inlier_threshold <= 0:
             raise ValueError("inlier_threshold: cannot derive a default, the clouds have no distinct points "
                              "(every sampled point coincides with all its neighbours); pass inlier_threshold=")

@@ -199,9 +199,9 @@ def _pose_and_info(result, source, target, p, q, inlier_threshold):
         if T.shape != (4, 4):
             raise ValueError(f"result: expected a RegistrationResult or a (4, 4) matrix, got shape {T.shape}")
         if inlier_threshold is None:
-            from .api import THRESHOLD_SPACINGS
+            from .api import default_threshold
 
-            inlier_threshold = THRESHOLD_SPACINGS * max(median_spacing(source), median_spacing(target))
+            inlier_threshold = default_threshold(source, target)
         info, inliers = _pose_only(T, p, q, float(inlier_threshold))
         return T, inliers, info
     T, inliers = np.asarray(result.transformation, dtype=np.float64), np.asarray(result.inliers)
