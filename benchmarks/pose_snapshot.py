@@ -88,7 +88,8 @@ def compare(new, old):
         identical = False
         g["rot"] = max(g["rot"], float(rotation_error_deg(a[:3, :3], b[:3, :3])))
         g["trans"] = max(g["trans"], float(np.linalg.norm(a[:3, 3] - b[:3, 3])))
-    print("| input | method | pairs | bit-identical | max ΔR deg | max Δt m | max Δconfidence | same trust | missing |")
+    print("| input | method | pairs | bit-identical | max ΔR deg | max Δt m | max Δconfidence | same trust "
+          "| missing |")
     print("|---|---|---|---|---|---|---|---|---|")
     for (label, method), g in groups.items():
         print(f"| {label} | {method} | {g['n']} | {g['same']} | {g['rot']:.3g} | {g['trans']:.3g} | "

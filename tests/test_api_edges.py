@@ -94,7 +94,7 @@ def test_problem_and_estimate_print_without_their_arrays():
     assert repr(pb) == ("Problem(K=500, source=3000 points, target=3000 points, threshold=0.1, k=50, seed=0, "
                         "scores=none)")
     assert repr(Estimate(R=np.eye(3), t=np.zeros(3), num_hypotheses=4)) == (
-        "Estimate(num_hypotheses=4, support=None, runner_up=None, message='')")
+        "Estimate(num_hypotheses=4, hypotheses=none, residuals=none, message='')")
 
 
 @pytest.mark.parametrize("shape", [(3000, 33), (500, 5)])

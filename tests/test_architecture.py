@@ -95,6 +95,14 @@ def test_checks_is_the_ground_floor():
     assert not _imports("qreg3d.checks", MODULES["qreg3d.checks"])
 
 
+def test_estimators_leave_trust_to_the_trust_step():
+    """Trust lives in one place (core/verdict.py, called by api.register): an estimator hands over its pose,
+    hypotheses and residuals in its Estimate and imports neither core.confidence nor core.verdict (issue 20)."""
+    bad = sorted((n, d) for n, p in MODULES.items() if n.startswith("qreg3d.estimators")
+                 for d in _imports(n, p) if d in {"qreg3d.core.confidence", "qreg3d.core.verdict"})
+    assert not bad, f"estimators importing the trust step: {bad}"
+
+
 def test_the_import_graph_has_no_cycle():
     graph = {name: _imports(name, path) for name, path in MODULES.items()}
     # a package's __init__ re-exporting its submodules is not a cycle of jobs: drop edges into parents

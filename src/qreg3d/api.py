@@ -125,9 +125,10 @@ def register(source, target, correspondences, *, method: str = "qreg", scores=No
     # 4. Score it: inliers and their RMS residual under the pose, at the threshold.
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = est.R, est.t
+    r2 = est.with_residuals(problem).squared  # once (or the estimator's own), shared with trust (step 5)
     if refine == "icp":  # 4b. the fine step (T in place); trust (step 5) stays that of the Q-REG pose it refines
         _refine_icp(est, source, target, T, threshold)
-    r2 = squared_residuals(T[:3, :3], T[:3, 3], p, q)
+        r2 = squared_residuals(T[:3, :3], T[:3, 3], p, q)  # the refined pose's, for its inliers
     inliers = np.flatnonzero(r2 < threshold**2).astype(np.int64)
     # 5. Assess trust, the same way for every method: support test, surfaces' constraint, rival basin, mirror
     #    -> calibrated confidence (docs/trust.md); an estimator's own concern (est.message) makes it unreliable.

@@ -33,9 +33,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..geometry import rotate_translate
 from . import kernels
-from .scoring import squared_residuals
+from .scoring import Residuals, residuals_of
 from .surface import unique_rows
 
 __all__ = ["Trust", "assess_pose", "calibrated_confidence", "calibration_features", "chance_inlier_probability",
@@ -180,12 +179,19 @@ def runner_up_support(R: np.ndarray, t: np.ndarray, support: np.ndarray, best_R:
     return float(support[far].max()) if far.any() else 0.0
 
 
-def support_and_runner_up(R, t, support, best_R, best_t, p, q, threshold: float, weights=None):
-    """(support of the pose (count, or weighted count with ``weights`` (K,)), :func:`runner_up_support`):
-    what an estimator with scored hypotheses R (H, 3, 3), t (H, 3), support (H,) reports in its Estimate."""
-    inl = squared_residuals(best_R, best_t, p, q) < threshold**2
-    own = float(inl.sum() if weights is None else weights[inl].sum())
-    return own, runner_up_support(R, t, support, best_R, best_t, p, threshold)
+def support_and_runner_up(hypotheses, best_R, best_t, p, r2, threshold: float) -> tuple[float, float]:
+    """(support of the pose (count, or weighted count with the hypotheses' weights (K,)), :func:`runner_up_support`).
+
+    Args:
+        hypotheses: the estimator's scored :class:`~qreg3d.estimators.Hypotheses` (R (H, 3, 3), t (H, 3),
+            support (H,), weights (K,) or None).
+        best_R (3, 3), best_t (3,): its pose.  p: (K, 3) source points.  r2: (K,) the pose's squared residuals
+            (:class:`~qreg3d.core.scoring.Residuals`, not recomputed here).  threshold: inlier distance.
+    """
+    inl = r2 < threshold**2
+    w = hypotheses.weights
+    own = float(inl.sum() if w is None else w[inl].sum())
+    return own, runner_up_support(hypotheses.R, hypotheses.t, hypotheses.support, best_R, best_t, p, threshold)
 
 
 def calibration_features(log10_nfa_value: float, normal_spread: float, support_spread: int,
@@ -207,7 +213,7 @@ def calibrated_confidence(log10_nfa_value: float, normal_spread: float, support_
 
 def assess_pose(R: np.ndarray, t: np.ndarray, p: np.ndarray, q: np.ndarray, threshold: float, *,
                 num_tests: int, normals_p=None, normals_q=None, support: float | None = None,
-                runner_up: float | None = None) -> Trust:
+                runner_up: float | None = None, residuals: Residuals | None = None) -> Trust:
     """Trust in the pose x_target = R x_source + t given the matches (p, q).
 
     Args:
@@ -217,11 +223,12 @@ def assess_pose(R: np.ndarray, t: np.ndarray, p: np.ndarray, q: np.ndarray, thre
             with them an inlier must also agree in orientation (``NORMAL_ANGLE``).
         support, runner_up: the estimator's support of the pose and of the best disagreeing hypothesis (same
             units, e.g. weighted); None when the estimator has no competing hypotheses.
+        residuals: the pose's :class:`~qreg3d.core.scoring.Residuals` on (p, q) when already computed.
     Returns:
         Trust.
     """
-    moved = rotate_translate(R, t, p)
-    r2 = squared_residuals(R, t, p, q)
+    residuals = residuals_of(R, t, p, q) if residuals is None else residuals
+    moved, r2 = residuals.moved, residuals.squared
     n = int((r2 < threshold**2).sum())
     min_cos = float(np.cos(np.radians(NORMAL_ANGLE)))
     n_moved = None if normals_p is None else normals_p @ R.T

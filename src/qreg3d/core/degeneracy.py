@@ -35,7 +35,7 @@ MIRROR_RATIO = 1.5  # a mirror map with this many times the close support of the
 MIRROR_ROUNDS = 3
 
 
-def rival_shift(p, q, R, t, directions, threshold: float, min_shift: float):
+def rival_shift(p, q, R, t, directions, threshold: float, min_shift: float, residuals=None):
     """Best support of the pose shifted by ``s * u`` with ``|s| > min_shift``, over the rows u of ``directions``.
 
     Match i fits the shifted pose when ``|q_i - (R p_i + t) - s u| < threshold``, i.e. when s lies within
@@ -45,11 +45,15 @@ def rival_shift(p, q, R, t, directions, threshold: float, min_shift: float):
     Args:
         p, q: (K, 3) matches.  R (3, 3), t (3,): the pose.  directions: (D, 3) unit directions (target frame).
         threshold: inlier distance.  min_shift: shifts closer than this are the pose's own basin.
+        residuals: the pose's :class:`~qreg3d.core.scoring.Residuals` on (p, q) when already computed.
     Returns:
         (own support, rival support, rival shift (3,) vector): own = matches within the threshold.
     """
-    e = q - rotate_translate(R, t, p)
-    e2 = np.einsum("ij,ij->i", e, e)
+    if residuals is None:
+        e = q - rotate_translate(R, t, p)
+        e2 = np.einsum("ij,ij->i", e, e)
+    else:  # e = -(R p + t - q) exactly, and |e|^2 the same squares
+        e, e2 = -residuals.vectors, residuals.squared
     own = int((e2 < threshold**2).sum())
     best, best_shift = 0, np.zeros(3)
     for u in np.atleast_2d(directions):
@@ -78,12 +82,12 @@ def _improper_fit(p, q):
     return M, mq - M @ mp
 
 
-def mirror_support(p, q, R, t, threshold: float) -> tuple[int, int]:
+def mirror_support(p, q, R, t, threshold: float, r2=None) -> tuple[int, int]:
     """(matches within threshold / 2 under the pose, the same under the best improper map).
 
     The improper map starts from the pose's inliers and is refitted ``MIRROR_ROUNDS`` times on its own inliers
-    at the threshold; p, q (K, 3), R (3, 3), t (3,)."""
-    r2 = np.sum((rotate_translate(R, t, p) - q) ** 2, axis=1)
+    at the threshold; p, q (K, 3), R (3, 3), t (3,); r2: (K,) the pose's squared residuals when already computed."""
+    r2 = np.sum((rotate_translate(R, t, p) - q) ** 2, axis=1) if r2 is None else r2
     close = (threshold / 2) ** 2
     rigid = int((r2 < close).sum())
     inl = r2 < threshold**2

@@ -36,12 +36,43 @@ def _features(R, t, p, q):
     return h.astype(np.float32), np.ascontiguousarray(c.T, dtype=np.float32)
 
 
+@dataclass(frozen=True)
+class Residuals:
+    """The residuals of one pose on the matches, computed once by :func:`residuals_of` and shared by the result's
+    inliers and the trust step (issue 20).
+
+    Attributes:
+        moved: (K, 3) float64 ``R p_i + t``, the source points in the target frame.
+        vectors: (K, 3) float64 ``R p_i + t - q_i``.  squared: (K,) float64 ``|R p_i + t - q_i|^2``.
+    """
+
+    moved: np.ndarray
+    vectors: np.ndarray
+    squared: np.ndarray
+
+    def inliers(self, threshold: float) -> np.ndarray:
+        """(K,) bool: the matches within ``threshold`` under the pose."""
+        return self.squared < threshold**2
+
+
+def residuals_of(R, t, p, q) -> Residuals:
+    """:class:`Residuals` of the pose x_target = R x_source + t, R (3, 3), t (3,), on the matches p, q (K, 3).
+
+    Example:
+        >>> import numpy as np
+        >>> residuals_of(np.eye(3), np.zeros(3), np.zeros((1, 3)), np.ones((1, 3))).squared
+        array([3.])
+    """
+    moved = rotate_translate(R, t, p)
+    d = moved - q
+    return Residuals(moved=moved, vectors=d, squared=np.einsum("ij,ij->i", d, d))
+
+
 def squared_residuals(R, t, p, q):
     """Exact float64 squared residuals ``|R p_i + t - q_i|^2``: R (3, 3), t (3,) -> (K,), or S poses at once,
     R (S, 3, 3), t (S, 3) -> (S, K); p, q (K, 3)."""
     if np.ndim(R) == 2:
-        d = rotate_translate(R, t, p) - q
-        return np.einsum("ij,ij->i", d, d)
+        return residuals_of(R, t, p, q).squared
     d = rotate_each(R, p) + t[:, None, :] - q
     return np.einsum("skj,skj->sk", d, d)
 
@@ -200,5 +231,5 @@ def score_hypotheses(R, t, p, q, threshold: float, weights=None, *, sequential: 
     order = np.lexsort((top, cost, -exact_support))  # last key is primary
     return Scores(support=support, best=int(top[order[0]]), best_cost=float(cost[order[0]]), exact=exact)
 
-__all__ = ["CHUNK_BYTES", "PoseResiduals", "Scores", "rotate_each", "score_hypotheses", "squared_residuals",
-           "truncated_cost"]
+__all__ = ["CHUNK_BYTES", "PoseResiduals", "Residuals", "Scores", "residuals_of", "rotate_each", "score_hypotheses",
+           "squared_residuals", "truncated_cost"]

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .confidence import RELIABLE_CONFIDENCE, assess_pose, match_normals
+from .confidence import RELIABLE_CONFIDENCE, assess_pose, match_normals, support_and_runner_up
 from .degeneracy import (MIRROR_RATIO, RIVAL_RATIO, SLIDE_STIFFNESS, TURN_STIFFNESS, mirror_support,
                          rival_shift)
 from .uncertainty import PoseUncertainty, pose_uncertainty
@@ -67,26 +67,33 @@ def _concerns(unc: PoseUncertainty, rival, mirror, tolerance) -> list[str]:
 
 def judge(problem, est, tolerance=None) -> Verdict:
     """The trust step for an :class:`~qreg3d.estimators.Estimate` ``est`` on a
-    :class:`~qreg3d.estimators.Problem`; tolerance (degrees, translation) or None for :func:`default_tolerance`."""
+    :class:`~qreg3d.estimators.Problem`; tolerance (degrees, translation) or None for :func:`default_tolerance`.
+
+    Everything is read from ``est``: its pose, its residuals (``est.with_residuals``: computed once per
+    registration, shared with the result's inliers) and its competing hypotheses (the runner-up support)."""
     p, q, tau = problem.p, problem.q, problem.threshold
     tolerance = default_tolerance(tau) if tolerance is None else tolerance
+    res = est.with_residuals(problem)
+    support = runner_up = None
+    if est.hypotheses is not None:
+        support, runner_up = support_and_runner_up(est.hypotheses, est.R, est.t, p, res.squared, tau)
     trust = assess_pose(est.R, est.t, p, q, tau, num_tests=max(est.num_hypotheses, 1),
                         normals_p=match_normals(problem, "source"), normals_q=match_normals(problem, "target"),
-                        support=est.support, runner_up=est.runner_up)
+                        support=support, runner_up=runner_up, residuals=res)
     unc = pose_uncertainty(problem.source, problem.target, est.R, est.t, tau, problem.target_tree)
     # the rival search runs along the axes of the translation information (weakest first)
     w, V = np.linalg.eigh(unc.information[3:, 3:])
-    rival = rival_shift(p, q, est.R, est.t, V.T, tau, tolerance[1] + tau)
-    mirror = mirror_support(p, q, est.R, est.t, tau)
+    rival = rival_shift(p, q, est.R, est.t, V.T, tau, tolerance[1] + tau, residuals=res)
+    mirror = mirror_support(p, q, est.R, est.t, tau, r2=res.squared)
     reasons = [est.message] if est.message else []
     if not est.message and trust.confidence < RELIABLE_CONFIDENCE:  # the weakest evidence first
         reasons.append(_low_confidence_message(trust))
     concerns = _concerns(unc, rival, mirror, tolerance)
     reasons += concerns
     confidence = 0.0 if (est.message or concerns) else trust.confidence
-    evidence = dict(trust.to_dict(), rival_support=rival[1], rival_shift=float(np.linalg.norm(rival[2])),
-                    own_support=rival[0], mirror_close=mirror[1], rigid_close=mirror[0],
-                    tolerance=[float(tolerance[0]), float(tolerance[1])])
+    evidence = dict(trust.to_dict(), support=support, runner_up_support=runner_up, rival_support=rival[1],
+                    rival_shift=float(np.linalg.norm(rival[2])), own_support=rival[0], mirror_close=mirror[1],
+                    rigid_close=mirror[0], tolerance=[float(tolerance[0]), float(tolerance[1])])
     return Verdict(confidence=confidence, reliable=not reasons, reasons=reasons, evidence=evidence, uncertainty=unc)
 
 

@@ -5,7 +5,7 @@ Adding an estimator is one module (a class with ``Options``, ``min_correspondenc
 """
 from __future__ import annotations
 
-from .base import Estimate, Problem
+from .base import Estimate, Hypotheses, Problem
 from .classic import ICP, WeightedKabsch
 from .file_pose import FilePose
 from .kiss_matcher import KISSMatcherEstimator
@@ -91,5 +91,5 @@ def check_method(name: str) -> str:
     return name
 
 
-__all__ = ["DESCRIPTIONS", "ESTIMATORS", "Estimate", "Problem", "check_method", "cli_methods", "describe",
-           "get_estimator", "methods", "required_options"]
+__all__ = ["DESCRIPTIONS", "ESTIMATORS", "Estimate", "Hypotheses", "Problem", "check_method", "cli_methods",
+           "describe", "get_estimator", "methods", "required_options"]

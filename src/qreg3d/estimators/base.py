@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ..core.scoring import Residuals, residuals_of
 from ..core.surface import neighbourhoods, unique_rows
 
 
@@ -94,9 +95,26 @@ def timed(timings: dict, stage: str):
         timings[stage] = time.perf_counter() - t0
 
 
+@dataclass(frozen=True)
+class Hypotheses:
+    """The scored hypotheses an estimator competed its pose against, for the trust step's runner-up
+    (:func:`qreg3d.core.confidence.support_and_runner_up`).
+
+    Attributes:
+        R: (H, 3, 3), t: (H, 3) hypotheses source -> target.  support: (H,) their support.
+        weights: (K,) the inlier weights behind ``support`` (match scores), or None: every inlier counts 1.
+    """
+
+    R: np.ndarray
+    t: np.ndarray
+    support: np.ndarray
+    weights: np.ndarray | None = None
+
+
 @dataclass
 class Estimate:
-    """What an estimator returns: a pose source -> target and how it got there.
+    """What an estimator returns: a pose source -> target and how it got there; judging it is left to the trust
+    step (:func:`qreg3d.core.verdict.judge`), which needs only what this carries.
 
     Attributes:
         R: (3, 3) rotation, t: (3,) translation, with ``x_target = R x_source + t``.
@@ -104,9 +122,9 @@ class Estimate:
         timings: stage name -> seconds.
         diagnostics: estimator-specific counts (filters, iterations, ...), JSON-serialisable.
         message: why the pose cannot be trusted, or "" when the estimator has no such concern.
-        support: the pose's support in the estimator's own units (count or weighted count); None if unknown.
-        runner_up: the best support of a hypothesis that disagrees with the pose
-            (:func:`qreg3d.core.confidence.runner_up_support`); None when the estimator has no competing hypotheses.
+        hypotheses: the competing :class:`Hypotheses` (for the runner-up support); None when the estimator has none.
+        residuals: the pose's :class:`~qreg3d.core.scoring.Residuals` on the matches, given by the estimator
+            when it has them, else filled once by :meth:`with_residuals` (``qreg3d.register``).
     """
 
     R: np.ndarray
@@ -115,12 +133,20 @@ class Estimate:
     timings: dict = field(default_factory=dict)
     diagnostics: dict = field(default_factory=dict)
     message: str = ""
-    support: float | None = None
-    runner_up: float | None = None
+    hypotheses: Hypotheses | None = None
+    residuals: Residuals | None = None
 
     def __repr__(self) -> str:
-        return (f"Estimate(num_hypotheses={self.num_hypotheses}, support={self.support}, "
-                f"runner_up={self.runner_up}, message={self.message!r})")
+        return (f"Estimate(num_hypotheses={self.num_hypotheses}, "
+                f"hypotheses={'none' if self.hypotheses is None else len(self.hypotheses.R)}, "
+                f"residuals={'none' if self.residuals is None else 'given'}, message={self.message!r})")
+
+    def with_residuals(self, problem: Problem) -> Residuals:
+        """The pose's residuals on ``problem``'s matches, computed on the first call only (the one computation of
+        a registration: the result's inliers and the trust step share it)."""
+        if self.residuals is None:
+            self.residuals = residuals_of(self.R, self.t, problem.p, problem.q)
+        return self.residuals
 
 
 @dataclass
@@ -165,4 +191,4 @@ def options_with_defaults(options_cls, **defaults):
     cls.__doc__ = options_cls.__doc__
     return cls
 
-__all__ = ["Estimate", "Problem", "RawScanResult", "options_with_defaults", "raw_scan_points", "timed"]
+__all__ = ["Estimate", "Hypotheses", "Problem", "RawScanResult", "options_with_defaults", "raw_scan_points", "timed"]

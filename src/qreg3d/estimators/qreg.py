@@ -9,14 +9,13 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..core import kernels
-from ..core.confidence import support_and_runner_up
 from ..core.hypotheses import (PAIR_SIGNS, PROPER_SIGNS, consistent_spectra, distinct_spectrum, hypotheses_from_frames,
                           hypotheses_from_oriented_pairs, oriented_pair_consistency)
 from ..core.refine import LocalOptimisationOptions, multi_start_local_optimisation
 from ..core.scoring import Scores, score_hypotheses
 from ..core.support import NormalGatedResiduals, distance_polish, score_hypotheses_normals
 from ..core.surface import curvature_frames, fit_local_quadrics, local_frames, orient_axes_by_moments, pca_frames
-from .base import Estimate, Problem, options_with_defaults, timed
+from .base import Estimate, Hypotheses, Problem, options_with_defaults, timed
 
 FRAME_KINDS = {  # patches (K, k, 3), centres (K, 3) -> Frames
     "quadric": lambda patches, centres: local_frames(fit_local_quadrics(patches, centres)),  # section 3.1
@@ -185,13 +184,10 @@ class QReg:
                            exactly_scored=int(scores.exact.sum()))
         if self.local_optimisation:
             best_R, best_t, R, t, scores = search.local_optimisation(R, t, anchors, scores, timings)
-        # The strongest hypothesis that disagrees with the final pose estimates what a wrong pose reaches by
-        # chance on this input; api.register turns the margin into the calibrated confidence.
-        with timed(timings, "runner_up"):
-            support, runner_up = support_and_runner_up(R, t, scores.support, best_R, best_t, problem.p, problem.q,
-                                                       problem.threshold, search.weights)
-        diagnostics.update(runner_up_support=runner_up, support=support)
-        return Estimate(best_R, best_t, len(R), timings, diagnostics, support=support, runner_up=runner_up)
+        # The hypotheses go to the trust step (core/verdict.py): the strongest one that disagrees with the final
+        # pose estimates what a wrong pose reaches by chance on this input.
+        return Estimate(best_R, best_t, len(R), timings, diagnostics,
+                        hypotheses=Hypotheses(R, t, scores.support, search.weights))
 
 
 def _check_options(options: QRegOptions) -> None:

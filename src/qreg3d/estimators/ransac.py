@@ -8,11 +8,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..core.confidence import support_and_runner_up
 from ..core.refine import LocalOptimisationOptions, kabsch, multi_start_local_optimisation
 from ..core.scoring import score_hypotheses, squared_residuals
 from ..core.surface import fit_local_quadrics, local_frames
-from .base import Estimate, Problem, options_with_defaults, timed
+from .base import Estimate, Hypotheses, Problem, options_with_defaults, timed
 
 
 @dataclass
@@ -71,7 +70,7 @@ def _degenerate(timings) -> Estimate:
 
 class _FromRansacHypotheses:
     """What RANSAC and RL share: seeded 3-point hypotheses scored on every match, a final pose from ``_finish``,
-    and the runner-up evidence of the trust step."""
+    and the hypotheses for the trust step's runner-up."""
 
     min_correspondences = 3
 
@@ -81,9 +80,8 @@ class _FromRansacHypotheses:
             return _degenerate(timings)
         R, t, scores = out
         best_R, best_t, diagnostics = self._finish(problem, options, R, t, scores, weights, timings)
-        support, runner_up = support_and_runner_up(R, t, scores.support, best_R, best_t, problem.p, problem.q,
-                                                   problem.threshold, weights)
-        return Estimate(best_R, best_t, len(R), timings, diagnostics, support=support, runner_up=runner_up)
+        return Estimate(best_R, best_t, len(R), timings, diagnostics,
+                        hypotheses=Hypotheses(R, t, scores.support, weights))
 
 
 class RANSAC(_FromRansacHypotheses):

@@ -32,7 +32,7 @@ import numpy as np
 from scipy.spatial.distance import cdist
 
 from ..core.refine import kabsch
-from ..core.scoring import score_hypotheses, squared_residuals
+from ..core.scoring import residuals_of, score_hypotheses
 from .base import Estimate, Problem, timed
 
 BLOCK_BYTES = 8 * 2**20  # float64 distance block per step while building C / running NMS
@@ -51,19 +51,21 @@ def _checked_radii(o, threshold: float) -> tuple[float, float]:
 
 
 def _refine(R, t, p, q, tau: float, iterations: int):
-    """SC2-PCR's post-refinement: refit on the inliers until they stop changing -> (R, t, inliers, refits)."""
-    best_R, best_t, previous, refits, best_n = R, t, -1, 0, -1
+    """SC2-PCR's post-refinement: refit on the inliers until they stop changing -> (R, t, inliers, refits, the
+    pose's :class:`~qreg3d.core.scoring.Residuals`, handed to the trust step)."""
+    best_R, best_t, previous, refits, best_n, best_res = R, t, -1, 0, -1, None
     for _ in range(iterations + 1):
-        r2 = squared_residuals(R, t, p, q)
+        res = residuals_of(R, t, p, q)
+        r2 = res.squared
         inl = r2 < tau**2
         n = int(inl.sum())
         if n >= best_n:  # our guard (not in the paper): never end on a refit with fewer inliers
-            best_R, best_t, best_n = R, t, n
+            best_R, best_t, best_n, best_res = R, t, n, res
         if n == previous or n < 3 or refits == iterations:
             break
         previous, refits = n, refits + 1
         R, t = kabsch(p[inl], q[inl], 1.0 / (1.0 + r2[inl] / tau**2))
-    return best_R, best_t, best_n, refits
+    return best_R, best_t, best_n, refits, best_res
 
 
 @dataclass
@@ -209,12 +211,12 @@ class SC2PCR:
             best_R, best_t = R[scores.best], t[scores.best]
 
         with timed(timings, "refinement"):
-            best_R, best_t, best_n, refits = _refine(best_R, best_t, p, q, tau, o.refine_iterations)
+            best_R, best_t, best_n, refits, res = _refine(best_R, best_t, p, q, tau, o.refine_iterations)
         diagnostics = {"num_correspondences": K, "num_seeds": S, "num_local_maxima": num_maxima,
                        "compatibility_threshold": d_thr, "nms_radius": radius, "k1": k1, "k2": k2,
                        "best_seed": int(seeds[scores.best]), "best_support": float(scores.support[scores.best]),
                        "refined_support": best_n, "refits": refits}
-        return Estimate(best_R, best_t, S, timings, diagnostics)
+        return Estimate(best_R, best_t, S, timings, diagnostics, residuals=res)
 
 __all__ = ["BLOCK_BYTES", "SC2PCR", "SC2PCROptions", "compatibility_matrix", "leading_eigenvector", "pick_seeds",
            "second_order_compatibility"]
