@@ -6,12 +6,14 @@
 Every 3DMatch / 3DLoMatch pair of shared/data (2.5 cm clouds) is registered by each method of ``--methods`` on
 K = 5000 GT + random outlier correspondences at 5 % and 0.5 % inliers and on FPFH (5 cm, mutual) matches, and by
 ``register_clouds`` (FPFH, 5 cm).  ``--compare`` prints, per setting and method, how many results are bit-identical
-(pose, confidence, reliable, fitness, inlier RMSE, inlier count, message), the largest rotation / translation /
-confidence difference of the others and how many kept the same trust and scoring ("same trust").
+(pose, confidence, reliable, fitness, inlier RMSE, inlier count, message, the trust evidence both snapshots have),
+the largest rotation / translation / confidence difference of the others and how many kept the same trust and
+scoring ("same trust").
 """
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 
 import numpy as np
@@ -55,18 +57,25 @@ def _trust(out, key, res):
     message, so ``--compare`` also proves a refactor of the trust step changes none of them."""
     out[key + "|trust"] = np.array([res.confidence, res.reliable, res.fitness, res.inlier_rmse, res.num_inliers])
     out[key + "|message"] = np.array(res.message)
+    out[key + "|evidence"] = np.array(json.dumps(res.diagnostics.get("trust", {}), sort_keys=True))
 
 
 def _same_trust(new, old, key) -> bool:
-    """Trust arrays and messages bit-identical (or absent from both snapshots)."""
-    return all((k in new) == (k in old) and (k not in new or np.array_equal(new[k], old[k]))
+    """Trust arrays, messages and the trust evidence (the entries both snapshots have) bit-identical, or absent
+    from both snapshots."""
+    same = all((k in new) == (k in old) and (k not in new or np.array_equal(new[k], old[k]))
                for k in (key + "|trust", key + "|message"))
+    k = key + "|evidence"
+    if k in new and k in old:
+        a, b = json.loads(str(new[k])), json.loads(str(old[k]))
+        same = same and all(json.dumps(a[n]) == json.dumps(b[n]) for n in set(a) & set(b))  # NaN-safe
+    return same
 
 
 def compare(new, old):
     groups, identical = {}, True
     for key in sorted(set(old) | set(new)):
-        if key.endswith(("|confidence", "|trust", "|message")):
+        if key.endswith(("|confidence", "|trust", "|message", "|evidence")):
             continue
         label, method = key.split("|")[:2]
         g = groups.setdefault((label, method), {"n": 0, "same": 0, "rot": 0.0, "trans": 0.0, "missing": 0,
