@@ -153,8 +153,58 @@ def _sequential_counts(h, c, thr2, w32, first: int, keep: int, z: float, count=N
 SEQUENTIAL_FIRST, SEQUENTIAL_KEEP, SEQUENTIAL_Z = 500, 64, 4.0
 
 
+def _expanded_support(R, t, p, q, threshold, weights, sequential, seed):
+    """(support (H,), exact (H,) bool): float32 counts from the 17-term expansion, raced or on all K."""
+    H, K = len(R), len(p)
+    h, c = _features(R, t, p, q)
+    thr2 = np.float32(threshold**2)
+    w32 = None if weights is None else np.asarray(weights, dtype=np.float32)
+    if sequential and K > 2 * SEQUENTIAL_FIRST and H > SEQUENTIAL_KEEP:
+        order = np.random.default_rng(seed).permutation(K)
+        support, seen = _sequential_counts(h, c[:, order], thr2, None if w32 is None else w32[order],
+                                           SEQUENTIAL_FIRST, SEQUENTIAL_KEEP, SEQUENTIAL_Z)
+        exact = seen == K
+        support[~exact] *= K / seen[~exact]
+        return support, exact
+    support = np.zeros(H)
+    _count_block(h, c, thr2, w32, support)
+    return support, np.ones(H, dtype=bool)
+
+
+def _anchored_support(R, t, anchors, p, q, threshold, weights, sequential, seed):
+    """As :func:`_expanded_support` (the same race on the same match order), from the compiled anchored counts
+    (``kernels.anchored_counts``: only the matches length-consistent with each hypothesis's anchor are tested)."""
+    from . import kernels
+    H, K = len(R), len(p)
+    race = sequential and K > 2 * SEQUENTIAL_FIRST and H > SEQUENTIAL_KEEP
+    stops = [K]  # the race's checkpoints 500, 1000, 2000, ... below K, then K
+    if race:
+        stops = [SEQUENTIAL_FIRST * 2**i for i in range(int(np.log2(K / SEQUENTIAL_FIRST)) + 2)
+                 if SEQUENTIAL_FIRST * 2**i < K] + [K]
+    order = np.random.default_rng(seed).permutation(K) if race else np.arange(K)
+    rank = np.empty(K, dtype=np.int64)
+    rank[order] = np.arange(K)
+    counts = kernels.anchored_counts(R, t, anchors, p, q, threshold, np.searchsorted(stops, rank, side="right"),
+                                     len(stops), weights)
+    if not race:
+        return counts[:, 0], np.ones(H, dtype=bool)
+    col = {s: i for i, s in enumerate(stops)}
+
+    def count(h, cols, thr2, w32, support, rows=None):  # the bins of the matches [start, stop) the race asks for
+        lo, hi = np.searchsorted(stops, int(cols[0, 0]), side="right"), col[int(cols[0, -1]) + 1] + 1
+        rows = slice(None) if rows is None else rows
+        support[rows] += counts[rows, lo:hi].sum(axis=1)
+
+    w32 = None if weights is None else np.asarray(weights, dtype=np.float32)[order]
+    support, seen = _sequential_counts(np.empty((H, 0)), np.arange(K)[None, :], None, w32, SEQUENTIAL_FIRST,
+                                       SEQUENTIAL_KEEP, SEQUENTIAL_Z, count=count)
+    exact = seen == K
+    support[~exact] *= K / seen[~exact]
+    return support, exact
+
+
 def score_hypotheses(R, t, p, q, threshold: float, weights=None, *, sequential: bool = False,
-                     seed: int = 0) -> Scores:
+                     seed: int = 0, anchors=None) -> Scores:
     """Score H hypotheses on the K correspondences; deterministic.
 
     Args:
@@ -165,27 +215,24 @@ def score_hypotheses(R, t, p, q, threshold: float, weights=None, *, sequential: 
             hypotheses race on the correspondences in a fixed random order (``seed``), the hopeless ones stop
             early (:func:`_sequential_counts`) and the rest are counted on all K, so the cost grows ~linearly
             with K instead of quadratically (docs/speed.md).
+        anchors: optional (H,) int: a match each hypothesis maps within ``threshold`` (one-point poses: their
+            correspondence; two-point poses: their pair's first match).  Then the counts are exact float64 ones
+            from a compiled kernel that tests only the matches length-consistent with the anchor (the same
+            counts as on all K, by the triangle inequality; the same race), ~10x less work where most matches
+            are outliers (docs/speed.md).
     Returns:
         Scores.  Ties in support (within the float32 resolution of the count) are broken by the exact
         float64 truncated quadratic cost, then by hypothesis index.  With ``sequential``, ``exact`` marks
         the hypotheses counted on all K; the others' support is their count scaled by K / (correspondences seen).
     """
     R, t, p, q = (np.asarray(a, dtype=np.float64) for a in (R, t, p, q))
-    H, K = len(R), len(p)
+    H = len(R)
     if H == 0:
         raise ValueError("no hypotheses to score")
-    h, c = _features(R, t, p, q)
-    thr2 = np.float32(threshold**2)
-    w32 = None if weights is None else np.asarray(weights, dtype=np.float32)
-    if sequential and K > 2 * SEQUENTIAL_FIRST and H > SEQUENTIAL_KEEP:
-        order = np.random.default_rng(seed).permutation(K)
-        support, seen = _sequential_counts(h, c[:, order], thr2, None if w32 is None else w32[order],
-                                           SEQUENTIAL_FIRST, SEQUENTIAL_KEEP, SEQUENTIAL_Z)
-        exact = seen == K
-        support[~exact] *= K / seen[~exact]
+    if anchors is not None:
+        support, exact = _anchored_support(R, t, anchors, p, q, threshold, weights, sequential, seed)
     else:
-        support, exact = np.zeros(H), np.ones(H, dtype=bool)
-        _count_block(h, c, thr2, w32, support)
+        support, exact = _expanded_support(R, t, p, q, threshold, weights, sequential, seed)
     # float32 counts can differ from float64 ones only for residuals within ~1e-6 of tau; re-score the
     # top candidates exactly so the choice never depends on those roundings.
     slack = 1.0 if weights is None else 1e-3 * support[exact].max() + 1e-6

@@ -250,8 +250,9 @@ class _Search:
         self.cos_min = float(np.cos(np.radians(options.support_angle)))
         self.w_max = 1.0 if self.weights is None else max(float(np.max(self.weights)), 1e-300)
 
-    def score(self, R, t):
-        """Section 3.3's support; "normals": an inlier's quadric normals must agree (core/support)."""
+    def score(self, R, t, anchors=None):
+        """Section 3.3's support; "normals": an inlier's quadric normals must agree (core/support).  ``anchors``
+        (H,): a match each hypothesis maps within tau (the compiled anchored counts, distance support only)."""
         problem, options = self.problem, self.options
         if options.support != "distance":
             return score_hypotheses_normals(R, t, problem.p, problem.q, self.fr.normals_p, self.fr.normals_q,
@@ -259,7 +260,7 @@ class _Search:
                                             profile=options.support == "normals-profile",
                                             sequential=options.scoring == "sequential", seed=problem.seed)
         return score_hypotheses(R, t, problem.p, problem.q, problem.threshold, self.weights,
-                                sequential=options.scoring == "sequential", seed=problem.seed)
+                                sequential=options.scoring == "sequential", seed=problem.seed, anchors=anchors)
 
     def with_two_point(self, R, t, anchors, scores):
         """The hypotheses plus the two-point ones (QRegOptions.two_point), scored; merged (R, t, anchors, scores)."""
@@ -268,7 +269,7 @@ class _Search:
         self.diagnostics["two_point_hypotheses"] = len(R2)
         if not len(R2):
             return R, t, anchors, scores
-        s2 = self.score(R2, t2)
+        s2 = self.score(R2, t2, anchors=pairs[:, 0])  # each two-point pose maps its first match within tau
         return (np.concatenate([R, R2]), np.concatenate([t, t2]), np.concatenate([anchors, pairs[:, 0]]),
                 merge_scores(scores, s2))
 

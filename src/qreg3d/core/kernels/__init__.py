@@ -56,9 +56,9 @@ def _modules():
             if "numba" in sys.modules:  # ... or, if the caller imported it already, from its live config
                 sys.modules["numba"].config.CACHE_DIR = path
         _STATE["configured"] = True
-    from . import _anchored, _normals, _refine, _surface
+    from . import _anchored, _normals, _refine, _scoring, _surface
     return _Compiled(_surface.quadric_frames, _normals.pca_normals, _refine.point_to_plane,
-                     _refine.pose_residuals, _anchored.anchored)
+                     _refine.pose_residuals, _anchored.anchored, _scoring.anchored_counts)
 
 
 @dataclass(frozen=True)
@@ -68,6 +68,7 @@ class _Compiled:
     point_to_plane: object
     pose_residuals: object
     anchored: object
+    anchored_counts: object
 
 
 def warmup() -> float:
@@ -83,6 +84,8 @@ def warmup() -> float:
     point_to_plane_step(np.eye(3)[None], np.zeros((1, 3)), cloud, cloud, cloud, np.ones((1, 8)))
     pose_residuals(np.eye(3)[None], np.zeros((1, 3)), cloud, cloud)
     anchored_refinement(np.eye(3)[None], np.zeros(1, np.int64), cloud, cloud, cloud, cloud, 1.0, None, (5.0,), 0.9)
+    anchored_counts(np.eye(3)[None], np.zeros((1, 3)), np.zeros(1, np.int64), cloud, cloud, 1.0,
+                    np.zeros(8, np.int64), 1)
     _STATE["warm"] = True
     return time.perf_counter() - t0
 
@@ -192,5 +195,28 @@ def anchored_refinement(R, anchors, p, q, normals_p, normals_q, threshold: float
     return R_out, t_out, support
 
 
-__all__ = ["KernelFrames", "anchored_refinement", "cache_dir", "pca_normals", "point_to_plane_step", "pose_residuals",
+def anchored_counts(R, t, anchors, p, q, threshold: float, bins, n_bins: int, weights=None) -> np.ndarray:
+    """Inlier counts of H hypotheses that each map their anchor match within ``threshold``, per race bin.
+
+    Args:
+        R: (H, 3, 3), t: (H, 3) poses source -> target; anchors: (H,) int match each maps within ``threshold``
+            (a one-point pose's correspondence, a two-point pose's first match).
+        p, q: (K, 3) matched points.  threshold: tau.
+        bins: (K,) int in [0, n_bins): the bin each match's count goes to (e.g. its sequential-race prefix).
+        weights: (K,) or None (each inlier counts 1).
+    Returns:
+        (H, n_bins) float64: ``out[h, c]`` = the weight of the inliers (``|R p + t - q|^2 < tau^2``) in bin c;
+        equal to counting on all K (see _scoring.py).
+    """
+    anchors = np.ascontiguousarray(anchors, dtype=np.int64)
+    R, t, p, q = (np.ascontiguousarray(a, dtype=np.float64) for a in (R, t, p, q))
+    w = np.ones(len(p)) if weights is None else np.ascontiguousarray(weights, dtype=np.float64)
+    out = np.zeros((len(R), int(n_bins)))
+    _modules().anchored_counts(R, t, anchors, np.argsort(anchors, kind="stable"), p, q, float(threshold),
+                               np.ascontiguousarray(bins, dtype=np.int64), w, out)
+    return out
+
+
+__all__ = ["KernelFrames", "anchored_counts", "anchored_refinement", "cache_dir", "pca_normals", "point_to_plane_step",
+           "pose_residuals",
            "quadric_frames", "warmup"]

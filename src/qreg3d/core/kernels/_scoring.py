@@ -1,0 +1,70 @@
+"""Compiled anchored counting of pose hypotheses (paper section 3.3's support; issue 21, the two-point step).
+
+Every hypothesis of qreg maps one correspondence a (its anchor) within tau: a one-point pose maps it exactly, a
+two-point pose (``hypotheses_from_oriented_pairs``) within ``| |q_j - q_i| - |p_j - p_i| | / 2 < tau``.  A rigid
+motion keeps lengths, so by the triangle inequality an inlier j of such a hypothesis has
+``| |p_j - p_a| - |q_j - q_a| | <= r_j + r_a < 2 tau``: counting the hypothesis on the matches length-consistent
+with its anchor (listed once per anchor) gives the same count as counting it on all K, at ~1/10 of the work on
+random outlier matches.  A hypothesis whose anchor residual exceeds tau is counted on all K (never happens for
+qreg's hypotheses, kept for safety).  Residuals are direct float64 ``|R p + t - q|^2`` (the exact re-score's
+arithmetic), not the float32 expansion of :func:`qreg3d.core.scoring.score_hypotheses`.
+
+The counts are binned by the rank of each match in the sequential race's fixed order, so the race's prefix
+counts (500, 1000, 2000, ... matches) are cumulative sums of the bins.  Serial over hypotheses.
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+# the lists hold matches within LIST_SLACK * 2 tau; a hypothesis uses them where its anchor residual is within
+# (2 LIST_SLACK - 1) tau, a margin of 1e-4 tau over tau for rounding
+LIST_SLACK = 1.0001
+
+
+@njit(cache=True)
+def _length_consistent(p, q, a, bound, out):
+    """Indices j (into out) with ``| |p_j - p_a| - |q_j - q_a| | < bound``, ascending; returns their number."""
+    m = 0
+    for j in range(p.shape[0]):
+        da = np.sqrt((p[j, 0] - p[a, 0]) ** 2 + (p[j, 1] - p[a, 1]) ** 2 + (p[j, 2] - p[a, 2]) ** 2)
+        db = np.sqrt((q[j, 0] - q[a, 0]) ** 2 + (q[j, 1] - q[a, 1]) ** 2 + (q[j, 2] - q[a, 2]) ** 2)
+        if abs(da - db) < bound:
+            out[m] = j
+            m += 1
+    return m
+
+
+@njit(cache=True)
+def _residual2(R, t, p, q, h, j):
+    r0 = R[h, 0, 0] * p[j, 0] + R[h, 0, 1] * p[j, 1] + R[h, 0, 2] * p[j, 2] + t[h, 0] - q[j, 0]
+    r1 = R[h, 1, 0] * p[j, 0] + R[h, 1, 1] * p[j, 1] + R[h, 1, 2] * p[j, 2] + t[h, 1] - q[j, 1]
+    r2 = R[h, 2, 0] * p[j, 0] + R[h, 2, 1] * p[j, 1] + R[h, 2, 2] * p[j, 2] + t[h, 2] - q[j, 2]
+    return r0 * r0 + r1 * r1 + r2 * r2
+
+
+@njit(cache=True)
+def anchored_counts(R, t, anchors, order, p, q, tau, bins, w, out):
+    """Binned inlier counts of H hypotheses R (H, 3, 3), t (H, 3) with anchors (H,) int64, visited in ``order``
+    (H,) (grouped by anchor); p, q (K, 3); bins (K,) int64 race bin of each match; w (K,) weights; out (H, C)
+    zeroed: out[h, c] += w_j for each inlier j (``|R p_j + t - q_j|^2 < tau^2``) of bin c."""
+    K = p.shape[0]
+    idx = np.empty(K, dtype=np.int64)
+    thr2 = tau * tau
+    r_max2 = ((2 * LIST_SLACK - 1) * tau) ** 2
+    last, m = -1, 0
+    for n in range(order.shape[0]):
+        h = order[n]
+        a = anchors[h]
+        if a != last:
+            m = _length_consistent(p, q, a, 2 * LIST_SLACK * tau, idx)
+            last = a
+        if _residual2(R, t, p, q, h, a) <= r_max2:
+            for s in range(m):
+                j = idx[s]
+                if _residual2(R, t, p, q, h, j) < thr2:
+                    out[h, bins[j]] += w[j]
+        else:
+            for j in range(K):
+                if _residual2(R, t, p, q, h, j) < thr2:
+                    out[h, bins[j]] += w[j]
