@@ -4,7 +4,7 @@
     python benchmarks/pose_snapshot.py --compare before.npz       # on the new one: exit 1 if any pose differs
 
 Every 3DMatch / 3DLoMatch pair of shared/data (2.5 cm clouds) is registered by each method of ``--methods`` on
-K = 5000 GT + random outlier correspondences at 5 % and 0.5 % inliers and on FPFH (5 cm, mutual) matches, and by
+K = 5000 GT + random outlier correspondences at 5 % and 0.5 % inliers (``--ratios``) and on FPFH (5 cm, mutual) matches, and by
 ``register_clouds`` (FPFH, 5 cm).  ``--compare`` prints, per setting and method, how many poses are bit-identical
 and the largest rotation / translation difference of the others.
 """
@@ -23,17 +23,18 @@ from qreg3d.data.threedmatch import load_fragment_pairs
 THRESHOLD = 0.075
 
 
-def snapshot(methods, limit, raw):
+def snapshot(methods, limit, raw, ratios=(0.05, 0.005), fpfh=True):
     pairs = load_fragment_pairs(require_data("3dmatch"), voxel_size=0.025)[:limit]
     out = {}
     for i, pr in enumerate(pairs):
         inputs = []
-        for ratio in (0.05, 0.005):
+        for ratio in ratios:
             c, _ = correspondences_from_ground_truth(pr.source, pr.target, pr.transformation, 5000, ratio,
                                                      seed=i, match_radius=0.025)
             inputs.append((f"gt{ratio:g}", (pr.source[c[:, 0]], pr.target[c[:, 1]])))
-        src, tgt, c, _ = qreg3d.frontend.fpfh_correspondences(pr.source, pr.target, 0.05)
-        inputs.append(("fpfh", (src[c[:, 0]], tgt[c[:, 1]])))
+        if fpfh:
+            src, tgt, c, _ = qreg3d.frontend.fpfh_correspondences(pr.source, pr.target, 0.05)
+            inputs.append(("fpfh", (src[c[:, 0]], tgt[c[:, 1]])))
         for label, corr in inputs:
             for m in methods:
                 res = qreg3d.register(pr.source, pr.target, corr, method=m, inlier_threshold=THRESHOLD, seed=i)
@@ -82,11 +83,14 @@ def main():
     ap.add_argument("--methods", default="qreg,q,qreg-pca,rl,sc2pcr,ransac-1k,wk")
     ap.add_argument("--pairs", type=int, default=None, help="only the first N pairs")
     ap.add_argument("--no-raw", action="store_true", help="skip register_clouds")
+    ap.add_argument("--ratios", default="0.05,0.005", help="inlier ratios of the GT + outlier inputs")
+    ap.add_argument("--no-fpfh", action="store_true", help="skip the FPFH matches")
     g = ap.add_mutually_exclusive_group(required=True)
     g.add_argument("--save", help="write the snapshot (.npz)")
     g.add_argument("--compare", help="compare with a saved snapshot; exit 1 unless every pose is bit-identical")
     args = ap.parse_args()
-    snap = snapshot(args.methods.split(","), args.pairs, not args.no_raw)
+    snap = snapshot(args.methods.split(","), args.pairs, not args.no_raw,
+                    tuple(float(r) for r in args.ratios.split(",")), not args.no_fpfh)
     if args.save:
         np.savez(args.save, **snap)
         print(f"wrote {len(snap)} entries to {args.save}")

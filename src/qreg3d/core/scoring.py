@@ -154,7 +154,9 @@ SEQUENTIAL_FIRST, SEQUENTIAL_KEEP, SEQUENTIAL_Z = 500, 64, 4.0
 
 
 def _expanded_support(R, t, p, q, threshold, weights, sequential, seed):
-    """(support (H,), exact (H,) bool): float32 counts from the 17-term expansion, raced or on all K."""
+    """(support (H,), exact (H,) bool): float32 counts from the 17-term expansion, raced or on all K; counted by
+    the compiled ``kernels.count_block`` (``_count_block`` is its numpy reference)."""
+    from . import kernels
     H, K = len(R), len(p)
     h, c = _features(R, t, p, q)
     thr2 = np.float32(threshold**2)
@@ -162,12 +164,12 @@ def _expanded_support(R, t, p, q, threshold, weights, sequential, seed):
     if sequential and K > 2 * SEQUENTIAL_FIRST and H > SEQUENTIAL_KEEP:
         order = np.random.default_rng(seed).permutation(K)
         support, seen = _sequential_counts(h, c[:, order], thr2, None if w32 is None else w32[order],
-                                           SEQUENTIAL_FIRST, SEQUENTIAL_KEEP, SEQUENTIAL_Z)
+                                           SEQUENTIAL_FIRST, SEQUENTIAL_KEEP, SEQUENTIAL_Z, count=kernels.count_block)
         exact = seen == K
         support[~exact] *= K / seen[~exact]
         return support, exact
     support = np.zeros(H)
-    _count_block(h, c, thr2, w32, support)
+    kernels.count_block(h, c, thr2, w32, support)
     return support, np.ones(H, dtype=bool)
 
 

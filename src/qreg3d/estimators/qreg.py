@@ -11,7 +11,7 @@ from scipy.spatial import cKDTree
 from ..core import kernels
 from ..core.confidence import support_and_runner_up
 from ..core.hypotheses import (PAIR_SIGNS, PROPER_SIGNS, consistent_spectra, distinct_spectrum, hypotheses_from_frames,
-                          hypotheses_from_oriented_pairs, oriented_pair_consistency)
+                          hypotheses_from_oriented_pairs)
 from ..core.refine import LocalOptimisationOptions, multi_start_local_optimisation
 from ..core.scoring import Scores, score_hypotheses
 from ..core.support import NormalGatedResiduals, distance_polish, score_hypotheses_normals
@@ -91,7 +91,6 @@ SUPPORT_MODES = ("distance", "normals", "normals-profile")
 TWO_POINT_MIN_LENGTH = 4.0  # pair length in thresholds: d = p_j - p_i to a few degrees with ~1 cm noise
 TWO_POINT_ANGLE_TOL = 20.0  # degrees; most true near-planar matches' normals agree within it (docs/quality.md)
 TWO_POINT_QUERY = 256  # nearest matched points searched for the neighbours beyond the minimum length
-TWO_POINT_CHUNK = 16  # anchors per batch of (chunk, K, 3) pair vectors
 
 
 @dataclass
@@ -320,7 +319,8 @@ def two_point_hypotheses(problem: Problem, fr: PatchFrames, degenerate, anchors,
     """
     p, q, tau, K = problem.p, problem.q, problem.threshold, len(problem.p)
     min_length = TWO_POINT_MIN_LENGTH * tau
-    parts = []
+    tests = dict(min_length=min_length, angle_tol=TWO_POINT_ANGLE_TOL)  # core.hypotheses.oriented_pair_consistency
+    pairs, cols = [np.empty((0, 2), np.int64)], [np.empty(0, np.int64)]
     if options.two_point in ("neighbours", "both") and degenerate.any() and options.two_point_neighbours > 0:
         centres = np.flatnonzero(degenerate)
         dist, idx = cKDTree(p).query(p[centres], k=min(TWO_POINT_QUERY, K))
@@ -328,26 +328,20 @@ def two_point_hypotheses(problem: Problem, fr: PatchFrames, degenerate, anchors,
         far = dist > min_length
         # the first m neighbours beyond the minimum length (kd-tree order: ascending distance)
         keep = far & (np.cumsum(far, axis=1) <= options.two_point_neighbours)
-        rows, cols = np.nonzero(keep)
-        parts.append(np.stack([centres[rows], idx[rows, cols]], axis=1))
+        rows, cols_n = np.nonzero(keep)
+        found = np.stack([centres[rows], idx[rows, cols_n]], axis=1).astype(np.int64)
+        rows, c = np.nonzero(kernels.oriented_pair_consistency(p, q, fr.normals_p, fr.normals_q, found, tau,
+                                                               **tests))
+        pairs.append(found[rows]), cols.append(c)
     if options.two_point in ("anchors", "both") and options.two_point_anchors > 0:
         order = anchors[np.lexsort((np.arange(len(support)), -support))]
         first = np.sort(np.unique(order, return_index=True)[1])[:options.two_point_anchors]
-        top = order[first]
-        # length consistency first (cheap, rejects most pairs), then the normal tests on the survivors; in chunks
-        # of anchors so the (chunk, K) distance arrays stay small whatever K is
-        for s in range(0, len(top), TWO_POINT_CHUNK):
-            a = top[s:s + TWO_POINT_CHUNK]
-            dA = np.linalg.norm(p[None] - p[a, None], axis=-1)
-            dB = np.linalg.norm(q[None] - q[a, None], axis=-1)
-            rows, cols = np.nonzero((np.abs(dA - dB) < 2 * tau) & (dA > min_length))
-            parts.append(np.stack([a[rows], cols], axis=1))
-    pairs = np.concatenate(parts).astype(np.int64) if parts else np.empty((0, 2), np.int64)
-    ok = oriented_pair_consistency(p, q, fr.normals_p, fr.normals_q, pairs, tau, min_length=min_length,
-                                   angle_tol=TWO_POINT_ANGLE_TOL)
-    rows, cols = np.nonzero(ok)
-    R, t = hypotheses_from_oriented_pairs(p, q, fr.normals_p, fr.normals_q, pairs[rows], PAIR_SIGNS[cols])
-    return R, t, pairs[rows]
+        # compiled: the length consistency (cheap, rejects most pairs), then the normal tests on the survivors
+        found, c = kernels.oriented_anchor_pairs(p, q, fr.normals_p, fr.normals_q, order[first], tau, **tests)
+        pairs.append(found), cols.append(c)
+    pairs, cols = np.concatenate(pairs), np.concatenate(cols)
+    R, t = hypotheses_from_oriented_pairs(p, q, fr.normals_p, fr.normals_q, pairs, PAIR_SIGNS[cols])
+    return R, t, pairs
 
 
 def merge_scores(a: Scores, b: Scores) -> Scores:
@@ -359,5 +353,5 @@ def merge_scores(a: Scores, b: Scores) -> Scores:
                   best_cost=b.best_cost if take_b else a.best_cost, exact=np.concatenate([a.exact, b.exact]))
 
 __all__ = ["DEFAULT_SPECTRUM_TOL", "FIT_CHUNK", "FRAME_KINDS", "PatchFrames", "QReg", "QRegOptions", "SUPPORT_MODES",
-           "TWO_POINT_ANGLE_TOL", "TWO_POINT_CHUNK", "TWO_POINT_MIN_LENGTH", "TWO_POINT_MODES", "TWO_POINT_QUERY",
+           "TWO_POINT_ANGLE_TOL", "TWO_POINT_MIN_LENGTH", "TWO_POINT_MODES", "TWO_POINT_QUERY",
            "correspondence_frames", "merge_scores", "two_point_hypotheses"]

@@ -56,9 +56,10 @@ def _modules():
             if "numba" in sys.modules:  # ... or, if the caller imported it already, from its live config
                 sys.modules["numba"].config.CACHE_DIR = path
         _STATE["configured"] = True
-    from . import _anchored, _normals, _refine, _scoring, _surface
+    from . import _anchored, _normals, _pairs, _refine, _scoring, _surface
     return _Compiled(_surface.quadric_frames, _normals.pca_normals, _refine.point_to_plane,
-                     _refine.pose_residuals, _anchored.anchored, _scoring.anchored_counts)
+                     _refine.pose_residuals, _anchored.anchored, _scoring.anchored_counts, _pairs.pair_consistency,
+                     _pairs.anchor_pairs, _scoring.expanded_counts)
 
 
 @dataclass(frozen=True)
@@ -69,6 +70,9 @@ class _Compiled:
     pose_residuals: object
     anchored: object
     anchored_counts: object
+    pair_consistency: object
+    anchor_pairs: object
+    expanded_counts: object
 
 
 def warmup() -> float:
@@ -86,6 +90,9 @@ def warmup() -> float:
     anchored_refinement(np.eye(3)[None], np.zeros(1, np.int64), cloud, cloud, cloud, cloud, 1.0, None, (5.0,), 0.9)
     anchored_counts(np.eye(3)[None], np.zeros((1, 3)), np.zeros(1, np.int64), cloud, cloud, 1.0,
                     np.zeros(8, np.int64), 1)
+    oriented_pair_consistency(cloud, cloud, cloud, cloud, np.array([[0, 1]]), 1.0, min_length=0.1)
+    oriented_anchor_pairs(cloud, cloud, cloud, cloud, np.array([0]), 1.0, min_length=0.1)
+    count_block(np.ones((1, 17), np.float32), np.ones((17, 8), np.float32), np.float32(1.0), None, np.zeros(1))
     _STATE["warm"] = True
     return time.perf_counter() - t0
 
@@ -217,6 +224,65 @@ def anchored_counts(R, t, anchors, p, q, threshold: float, bins, n_bins: int, we
     return out
 
 
-__all__ = ["KernelFrames", "anchored_counts", "anchored_refinement", "cache_dir", "pca_normals", "point_to_plane_step",
-           "pose_residuals",
-           "quadric_frames", "warmup"]
+def count_block(h, c, thr2, w32, support, rows=None):
+    """:func:`qreg3d.core.scoring._count_block`, compiled (same arguments: h (H, 17), c (17, n) float32 features,
+    thr2 float32 tau^2, w32 (n,) float32 or None, support (H,) float64 updated in place for ``rows`` (or all)):
+    one fused pass per hypothesis, no (H, n) residual block in memory."""
+    idx = np.arange(len(h), dtype=np.int64) if rows is None else np.ascontiguousarray(rows, dtype=np.int64)
+    add = np.zeros(len(idx))
+    w = np.empty(0, np.float32) if w32 is None else np.ascontiguousarray(w32, dtype=np.float32)
+    h, c = np.ascontiguousarray(h, dtype=np.float32), np.ascontiguousarray(c, dtype=np.float32)
+    if h.shape[1] != 17 or c.shape[0] != 17:
+        raise ValueError(f"count_block needs the 17-term features, got h {h.shape}, c {c.shape}")
+    _modules().expanded_counts(h, c, np.float32(thr2), idx, w, add)
+    support[idx] += add
+
+
+def _pair_arguments(p, q, normals_p, normals_q, threshold, min_length, angle_tol, min_normal_angle):
+    f64 = [np.ascontiguousarray(a, dtype=np.float64) for a in (p, q, normals_p, normals_q)]
+    tol = float(np.radians(angle_tol))
+    return f64 + [float(threshold), float(min_length), float(np.sin(np.radians(min_normal_angle))), tol,
+                  2 * float(np.sin(tol))]
+
+
+def oriented_pair_consistency(p, q, normals_p, normals_q, pairs, threshold: float, *, min_length: float,
+                              angle_tol: float = 20.0, min_normal_angle: float = 20.0) -> np.ndarray:
+    """:func:`qreg3d.core.hypotheses.oriented_pair_consistency`, compiled (same arguments; numpy).
+
+    Returns:
+        (P, 4) bool, column c for the target normal signs ``PAIR_SIGNS[c]``.
+    """
+    pairs = np.ascontiguousarray(pairs, dtype=np.int64).reshape(-1, 2)
+    out = np.empty((len(pairs), 4), dtype=bool)
+    args = _pair_arguments(p, q, normals_p, normals_q, threshold, min_length, angle_tol, min_normal_angle)
+    _modules().pair_consistency(*args[:4], pairs, *args[4:], out)
+    return out
+
+
+def oriented_anchor_pairs(p, q, normals_p, normals_q, anchors, threshold: float, *, min_length: float,
+                          angle_tol: float = 20.0, min_normal_angle: float = 20.0):
+    """The two-point step's pairs (a, j) of each anchor a with every match j: the length filter
+    ``| |p_j - p_a| - |q_j - q_a| | < 2 threshold``, ``|p_j - p_a| > min_length``, then
+    :func:`oriented_pair_consistency`.
+
+    Args:
+        p, q, normals_p, normals_q: (K, 3) matched points and unit normals.  anchors: (A,) int, in the order wanted.
+        threshold, min_length, angle_tol, min_normal_angle: as :func:`oriented_pair_consistency`.
+    Returns:
+        pairs (P, 2) int64 (a in ``anchors`` order, j ascending), cols (P,) int64 index of the passing sign
+        pattern in ``PAIR_SIGNS`` (one row per passing pattern): ``np.nonzero`` of the reference's (P, 4) test.
+    """
+    args = _pair_arguments(p, q, normals_p, normals_q, threshold, min_length, angle_tol, min_normal_angle)
+    top = np.ascontiguousarray(anchors, dtype=np.int64)
+    cap = 1 << 16
+    while True:
+        pairs, cols = np.empty((cap, 2), np.int64), np.empty(cap, np.int64)
+        n = _modules().anchor_pairs(*args[:4], top, *args[4:], pairs, cols)
+        if n <= cap:
+            return pairs[:n], cols[:n]
+        cap = n
+
+
+__all__ = ["KernelFrames", "anchored_counts", "anchored_refinement", "cache_dir", "count_block",
+           "oriented_anchor_pairs", "oriented_pair_consistency", "pca_normals", "point_to_plane_step",
+           "pose_residuals", "quadric_frames", "warmup"]

@@ -68,3 +68,44 @@ def anchored_counts(R, t, anchors, order, p, q, tau, bins, w, out):
             for j in range(K):
                 if _residual2(R, t, p, q, h, j) < thr2:
                     out[h, bins[j]] += w[j]
+
+
+@njit(cache=True)
+def _count_row(g, c0, c1, c2, c3, c4, c5, c6, c7, c8, c9, c10, c11, c12, c13, c14, c15, c16, thr2):
+    """Columns whose 17-term residual with coefficients g (17,) is below thr2 (summed in index order)."""
+    h0, h1, h2, h3, h4, h5, h6, h7, h8 = g[0], g[1], g[2], g[3], g[4], g[5], g[6], g[7], g[8]
+    h9, h10, h11, h12, h13, h14, h15, h16 = g[9], g[10], g[11], g[12], g[13], g[14], g[15], g[16]
+    cnt = np.int32(0)
+    for k in range(c0.shape[0]):
+        v = h0 * c0[k] + h1 * c1[k]
+        v = v + h2 * c2[k] + h3 * c3[k] + h4 * c4[k] + h5 * c5[k] + h6 * c6[k] + h7 * c7[k] + h8 * c8[k]
+        v = v + h9 * c9[k] + h10 * c10[k] + h11 * c11[k] + h12 * c12[k] + h13 * c13[k] + h14 * c14[k]
+        v = v + h15 * c15[k] + h16 * c16[k]
+        cnt += np.int32(1) if v < thr2 else np.int32(0)
+    return cnt
+
+
+@njit(cache=True)
+def expanded_counts(h, c, thr2, rows, w, out):
+    """``scoring._count_block`` for the hypotheses ``rows`` (R,) int64 of h (H, 17) float32 on the match columns
+    c (17, n) float32: out[r] += the (weighted, w (n,) float32 or empty) number of columns whose float32 17-term
+    residual ``h[rows[r]] . c[:, k]`` is below thr2.  The terms are summed in index order (one multiply, one add
+    each; BLAS may fuse them), so a count can differ from the reference's where a residual rounds across tau^2.
+    Unweighted, the coefficients are held in scalars so that the loop over columns vectorises."""
+    c0, c1, c2, c3, c4, c5, c6, c7, c8 = c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7], c[8]
+    c9, c10, c11, c12, c13, c14, c15, c16 = c[9], c[10], c[11], c[12], c[13], c[14], c[15], c[16]
+    for r in range(rows.shape[0]):
+        g = h[rows[r]]
+        if w.shape[0] == 0:
+            out[r] += _count_row(g, c0, c1, c2, c3, c4, c5, c6, c7, c8, c9, c10, c11, c12, c13, c14, c15, c16, thr2)
+            continue
+        s = 0.0
+        for k in range(c.shape[1]):
+            v = g[0] * c[0, k]
+            for m in range(1, 17):
+                v += g[m] * c[m, k]
+            if v < thr2:
+                s += w[k]
+        out[r] += s
+
+__all__ = ["LIST_SLACK", "anchored_counts", "expanded_counts"]
