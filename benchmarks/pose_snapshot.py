@@ -4,8 +4,8 @@
     python benchmarks/pose_snapshot.py --compare before.npz       # on the new one: exit 1 if any pose differs
 
 Every 3DMatch / 3DLoMatch pair of shared/data (2.5 cm clouds) is registered by each method of ``--methods`` on
-K = 5000 GT + random outlier correspondences at 5 % and 0.5 % inliers (``--ratios``) and on FPFH (5 cm, mutual) matches, and by
-``register_clouds`` (FPFH, 5 cm).  ``--compare`` prints, per setting and method, how many poses are bit-identical
+K = 5000 GT + random outlier correspondences at 5 % and 0.5 % inliers (``--ratios``) and on FPFH (5 cm, mutual)
+matches, and by ``register_clouds`` (FPFH, 5 cm).  ``--compare`` prints, per setting and method, how many poses are bit-identical
 and the largest rotation / translation difference of the others.
 """
 from __future__ import annotations
