@@ -5,12 +5,13 @@ KISS-Matcher's own pipeline); plus the cold / warm start of a fresh process.
 
     python benchmarks/peers_speed.py [--pairs 8] [--repeat 2] [--out benchmarks/results_peers_speed.md]
 
-Cases: (a) K = 5000 GT + outlier matches at 5 % on the shared 3DMatch pairs (2.5 cm, threshold 7.5 cm);
+Cases: (a) K = 5000 GT + outlier matches at 5 % on the shared 3DMatch pairs (2.5 cm, threshold 7.5 cm), (a') the
+same at 0.3 % and 0.2 % (qreg's two-point step);
 (b) FPFH matches of those fragments voxelised at 5 cm, Open3D's normal signs, threshold 10 cm (SC2-PCR's protocol);
 (c) FPFH keypoint matches (0.3 m voxels) of the shared KITTI scans and the fast_gicp LiDAR pair, surfaces on the
 clouds as stored, default threshold; (d) raw scans (3DMatch 5 cm, LiDAR 0.3 m).  Each method's fastest of
 ``--repeat`` interleaved runs per case, wall clock; RR: rotation error < 15 deg and translation error < 0.3 m
-(3DMatch), < 5 deg and 0.6 m (LiDAR).
+(3DMatch), < 5 deg and 0.6 m (LiDAR).  Last, ``qreg3d register`` from a shell against the same call in-process.
 """
 from __future__ import annotations
 
@@ -32,6 +33,7 @@ from qreg3d.data.threedmatch import load_fragment_pairs
 from qreg3d.estimators.kiss_matcher import kiss_matcher_register_clouds
 
 METHODS = ("qreg", "open3d-ransac-50k", "kiss-matcher")
+LOW_RATIOS = (0.003, 0.002)
 LIMITS = {"3dmatch": (15.0, 0.3), "kitti": (5.0, 0.6)}
 
 
@@ -43,6 +45,12 @@ def cases(num_pairs):
         yield ("(a) K=5000, 5 %", "3dmatch", pr.name, dict(source=pr.source, target=pr.target, seed=i,
                correspondences=(pr.source[c[:, 0]], pr.target[c[:, 1]]), inlier_threshold=0.075), pr.transformation)
         src, tgt, cf, _ = qreg3d.frontend.fpfh_correspondences(pr.source, pr.target, 0.05)
+        for ratio in LOW_RATIOS:  # the two-point step (issue 21: <= 0.3 s per pair)
+            c, _ = correspondences_from_ground_truth(pr.source, pr.target, pr.transformation, 5000, ratio, seed=i,
+                                                     match_radius=0.025)
+            yield (f"(a') K=5000, {100 * ratio:g} %", "3dmatch", pr.name, dict(
+                source=pr.source, target=pr.target, seed=i, correspondences=(pr.source[c[:, 0]], pr.target[c[:, 1]]),
+                inlier_threshold=0.075), pr.transformation)
         yield ("(b) FPFH 5 cm", "3dmatch", pr.name, dict(source=src, target=tgt, seed=i, inlier_threshold=0.10,
                correspondences=(src[cf[:, 0]], tgt[cf[:, 1]])), pr.transformation)
         yield ("(d) raw 3DMatch 5 cm", "3dmatch", pr.name, dict(source=pr.source, target=pr.target, voxel=0.05),
@@ -82,14 +90,37 @@ def registered(T, T_gt, dataset):
 _START = ("import time; t0 = time.perf_counter(); import numpy as np, qreg3d; t1 = time.perf_counter(); "
           "rng = np.random.default_rng(0); x = rng.normal(size=(3000, 3)); x[:, 2] = 0.3 * x[:, 0] ** 2; "
           "r = qreg3d.register(x, x + 0.1, np.c_[np.arange(500), np.arange(500)]); "
-          "print(t1 - t0, time.perf_counter() - t1, r.timings.get('warmup', 0.0))")
+          "print(t1 - t0, time.perf_counter() - t1, r.timings.get('warmup', 0.0), time.process_time())")
 
 
 def start_times(cache):
-    """(import s, first register s, its warmup s) of a fresh process with NUMBA_CACHE_DIR=cache."""
+    """(import s, first register s, its warmup s, the process's CPU s) of a fresh process with NUMBA_CACHE_DIR=cache
+    (wall clock, but for the CPU time, which the load of a shared machine inflates less)."""
     env = dict(os.environ, NUMBA_CACHE_DIR=cache)
     out = subprocess.run([sys.executable, "-c", _START], env=env, capture_output=True, text=True, check=True)
     return [float(v) for v in out.stdout.split()]
+
+
+def shell_times(repeat):
+    """(in-process s, shell s): the fastest of ``repeat`` warm ``register`` calls on pair 0 (K = 5000, 5 %) in this
+    process, and of ``python -m qreg3d register`` on the same clouds and matches (.npy files) from a shell."""
+    pr = load_fragment_pairs(require_data("3dmatch"), voxel_size=0.025)[0]
+    c, _ = correspondences_from_ground_truth(pr.source, pr.target, pr.transformation, 5000, 0.05, seed=0,
+                                             match_radius=0.025)
+    inside = min(run("qreg", dict(source=pr.source, target=pr.target, correspondences=c, inlier_threshold=0.075,
+                                  seed=0))[0] for _ in range(repeat + 1))
+    with tempfile.TemporaryDirectory() as tmp:
+        paths = [os.path.join(tmp, f"{n}.npy") for n in ("source", "target", "matches")]
+        for path, a in zip(paths, (pr.source, pr.target, c)):
+            np.save(path, a)
+        cmd = [sys.executable, "-m", "qreg3d", "register", paths[0], paths[1], "-c", paths[2], "--threshold",
+               "0.075", "--seed", "0", "--output", os.path.join(tmp, "T.txt")]
+        shell = np.inf
+        for _ in range(repeat + 1):
+            t0 = time.perf_counter()
+            subprocess.run(cmd, check=True, capture_output=True)
+            shell = min(shell, time.perf_counter() - t0)
+    return inside, shell
 
 
 def main():
@@ -123,9 +154,13 @@ def main():
         rows.append(row)
     table = markdown_table(["setting", "pairs", "qreg median (RR)", "Open3D RANSAC-50K", "qreg / Open3D",
                             "KISS-Matcher", "qreg / KISS"], rows)
-    start = markdown_table(["start", "import qreg3d", "first register", "of which warmup (JIT)"],
+    start = markdown_table(["start", "import qreg3d", "first register", "of which warmup (JIT)", "process CPU"],
                            [[label, *(f"{v:.2f} s" for v in vals)] for label, vals in (("cold (empty cache)", cold),
                                                                                        ("warm (cache filled)", warm))])
+    inside, shell = shell_times(args.repeat)
+    start += (f"\n\n`qreg3d register` from a shell on 3DMatch pair 0 (K = 5000, 5 %, .npy inputs, warm cache): "
+              f"{shell:.2f} s against {inside:.2f} s in-process (+{shell - inside:.2f} s), fastest of "
+              f"{args.repeat + 1}.")
     print(table + "\n\n" + start)
     if args.out:
         with open(args.out, "w") as f:

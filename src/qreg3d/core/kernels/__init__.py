@@ -220,7 +220,7 @@ def anchored_counts(R, t, anchors, p, q, threshold: float, bins, n_bins: int, we
     w = np.ones(len(p)) if weights is None else np.ascontiguousarray(weights, dtype=np.float64)
     out = np.zeros((len(R), int(n_bins)))
     _modules().anchored_counts(R, t, anchors, np.argsort(anchors, kind="stable"), p, q, float(threshold),
-                               np.ascontiguousarray(bins, dtype=np.int64), w, out)
+                               np.ascontiguousarray(bins, dtype=np.int64), w, weights is not None, out)
     return out
 
 

@@ -44,30 +44,76 @@ def _residual2(R, t, p, q, h, j):
 
 
 @njit(cache=True)
-def anchored_counts(R, t, anchors, order, p, q, tau, bins, w, out):
+def _gather_by_bin(p, q, w, bins, idx, m, n_bins, P, Q, W, start):
+    """The m listed matches idx[:m] copied into P, Q (3, m) and W (m,), grouped by bin (a stable counting sort, so
+    ascending index within a bin); start (n_bins + 1,) the bins' boundaries."""
+    for c in range(n_bins + 1):
+        start[c] = 0
+    for s in range(m):
+        start[bins[idx[s]] + 1] += 1
+    for c in range(n_bins):
+        start[c + 1] += start[c]
+    fill = start[:n_bins].copy()
+    for s in range(m):
+        j = idx[s]
+        d = fill[bins[j]]
+        fill[bins[j]] += 1
+        for a in range(3):
+            P[a, d], Q[a, d] = p[j, a], q[j, a]
+        W[d] = w[j]
+
+
+@njit(cache=True)
+def _count_range(R, t, h, P, Q, W, lo, hi, thr2, weighted):
+    """The weight of the inliers of hypothesis h among the gathered matches [lo, hi) (a loop that vectorises)."""
+    r00, r01, r02, r10, r11, r12 = R[h, 0, 0], R[h, 0, 1], R[h, 0, 2], R[h, 1, 0], R[h, 1, 1], R[h, 1, 2]
+    r20, r21, r22, t0, t1, t2 = R[h, 2, 0], R[h, 2, 1], R[h, 2, 2], t[h, 0], t[h, 1], t[h, 2]
+    px, py, pz, qx, qy, qz = P[0], P[1], P[2], Q[0], Q[1], Q[2]
+    if weighted:
+        s = 0.0
+        for k in range(lo, hi):
+            e0 = r00 * px[k] + r01 * py[k] + r02 * pz[k] + t0 - qx[k]
+            e1 = r10 * px[k] + r11 * py[k] + r12 * pz[k] + t1 - qy[k]
+            e2 = r20 * px[k] + r21 * py[k] + r22 * pz[k] + t2 - qz[k]
+            if e0 * e0 + e1 * e1 + e2 * e2 < thr2:
+                s += W[k]
+        return s
+    cnt = np.int64(0)
+    for k in range(lo, hi):
+        e0 = r00 * px[k] + r01 * py[k] + r02 * pz[k] + t0 - qx[k]
+        e1 = r10 * px[k] + r11 * py[k] + r12 * pz[k] + t1 - qy[k]
+        e2 = r20 * px[k] + r21 * py[k] + r22 * pz[k] + t2 - qz[k]
+        cnt += np.int64(1) if e0 * e0 + e1 * e1 + e2 * e2 < thr2 else np.int64(0)
+    return float(cnt)
+
+
+@njit(cache=True)
+def anchored_counts(R, t, anchors, order, p, q, tau, bins, w, weighted, out):
     """Binned inlier counts of H hypotheses R (H, 3, 3), t (H, 3) with anchors (H,) int64, visited in ``order``
-    (H,) (grouped by anchor); p, q (K, 3); bins (K,) int64 race bin of each match; w (K,) weights; out (H, C)
-    zeroed: out[h, c] += w_j for each inlier j (``|R p_j + t - q_j|^2 < tau^2``) of bin c."""
-    K = p.shape[0]
-    idx = np.empty(K, dtype=np.int64)
+    (H,) (grouped by anchor); p, q (K, 3); bins (K,) int64 race bin of each match; w (K,) weights (``weighted``
+    False: all 1); out (H, C) zeroed: out[h, c] = sum of w_j over the inliers j (``|R p_j + t - q_j|^2 < tau^2``)
+    of bin c."""
+    K, C = p.shape[0], out.shape[1]
+    idx, every = np.empty(K, dtype=np.int64), np.arange(K)
+    P, Q, W, start = np.empty((3, K)), np.empty((3, K)), np.empty(K), np.empty(C + 1, dtype=np.int64)
+    Pa, Qa, Wa, start_a = np.empty((3, K)), np.empty((3, K)), np.empty(K), np.empty(C + 1, dtype=np.int64)
+    _gather_by_bin(p, q, w, bins, every, K, C, Pa, Qa, Wa, start_a)  # all K, for the (never seen) fallback
     thr2 = tau * tau
     r_max2 = ((2 * LIST_SLACK - 1) * tau) ** 2
-    last, m = -1, 0
+    last = -1
     for n in range(order.shape[0]):
         h = order[n]
         a = anchors[h]
         if a != last:
-            m = _length_consistent(p, q, a, 2 * LIST_SLACK * tau, idx)
+            _gather_by_bin(p, q, w, bins, idx, _length_consistent(p, q, a, 2 * LIST_SLACK * tau, idx), C, P, Q, W,
+                           start)
             last = a
-        if _residual2(R, t, p, q, h, a) <= r_max2:
-            for s in range(m):
-                j = idx[s]
-                if _residual2(R, t, p, q, h, j) < thr2:
-                    out[h, bins[j]] += w[j]
-        else:
-            for j in range(K):
-                if _residual2(R, t, p, q, h, j) < thr2:
-                    out[h, bins[j]] += w[j]
+        use_list = _residual2(R, t, p, q, h, a) <= r_max2
+        for c in range(C):
+            if use_list:
+                out[h, c] = _count_range(R, t, h, P, Q, W, start[c], start[c + 1], thr2, weighted)
+            else:
+                out[h, c] = _count_range(R, t, h, Pa, Qa, Wa, start_a[c], start_a[c + 1], thr2, weighted)
 
 
 @njit(cache=True)
