@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -101,8 +102,18 @@ def start_times(cache):
     return [float(v) for v in out.stdout.split()]
 
 
+def summary_row(setting, times, ok):
+    med = {m: np.median(times[(s, m)]) for s, m in times if s == setting}
+    row = [setting, len(times[(setting, "qreg")])]
+    for m in METHODS:
+        row.append(f"{1000 * med[m]:.0f} ms ({100 * np.mean(ok[(setting, m)]):.0f} %)" if m in med else "-")
+        if m != "qreg":
+            row.append(f"{med['qreg'] / med[m]:.2f}" if m in med else "-")
+    return row
+
+
 def shell_times(repeat):
-    """(in-process s, shell s): the fastest of ``repeat`` warm ``register`` calls on pair 0 (K = 5000, 5 %) in this
+    """(in-process s, shell s, shell CPU s): the fastest of ``repeat`` warm ``register`` calls on pair 0 (K = 5000, 5 %) in this
     process, and of ``python -m qreg3d register`` on the same clouds and matches (.npy files) from a shell."""
     pr = load_fragment_pairs(require_data("3dmatch"), voxel_size=0.025)[0]
     c, _ = correspondences_from_ground_truth(pr.source, pr.target, pr.transformation, 5000, 0.05, seed=0,
@@ -115,12 +126,17 @@ def shell_times(repeat):
             np.save(path, a)
         cmd = [sys.executable, "-m", "qreg3d", "register", paths[0], paths[1], "-c", paths[2], "--threshold",
                "0.075", "--seed", "0", "--output", os.path.join(tmp, "T.txt")]
-        shell = np.inf
+        shell, shell_cpu = np.inf, np.inf
         for _ in range(repeat + 1):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), _children_cpu()
             subprocess.run(cmd, check=True, capture_output=True)
-            shell = min(shell, time.perf_counter() - t0)
-    return inside, shell
+            shell, shell_cpu = min(shell, time.perf_counter() - t0), min(shell_cpu, _children_cpu() - c0)
+    return inside, shell, shell_cpu
+
+
+def _children_cpu():
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
 
 
 def main():
@@ -143,29 +159,23 @@ def main():
             times.setdefault((setting, m), []).append(best[m])
             ok.setdefault((setting, m), []).append(registered(pose[m], T_gt, dataset))
         print(setting, name, {m: round(1000 * v) for m, v in best.items()}, file=sys.stderr)
-    rows = []
-    for setting in dict.fromkeys(s for s, _ in times):
-        med = {m: np.median(times[(s, m)]) for s, m in times if s == setting}
-        row = [setting, len(times[(setting, "qreg")])]
-        for m in METHODS:
-            row.append(f"{1000 * med[m]:.0f} ms ({100 * np.mean(ok[(setting, m)]):.0f} %)" if m in med else "-")
-            if m != "qreg":
-                row.append(f"{med['qreg'] / med[m]:.2f}" if m in med else "-")
-        rows.append(row)
-    table = markdown_table(["setting", "pairs", "qreg median (RR)", "Open3D RANSAC-50K", "qreg / Open3D",
-                            "KISS-Matcher", "qreg / KISS"], rows)
+    header = ["setting", "pairs", "qreg median (RR)", "Open3D RANSAC-50K", "qreg / Open3D", "KISS-Matcher",
+              "qreg / KISS"]
+    settings = list(dict.fromkeys(s for s, _ in times))
+    table = markdown_table(header, [summary_row(s, times, ok) for s in settings if not s.startswith("(a')")])
+    low = markdown_table(header, [summary_row(s, times, ok) for s in settings if s.startswith("(a')")])
     start = markdown_table(["start", "import qreg3d", "first register", "of which warmup (JIT)", "process CPU"],
                            [[label, *(f"{v:.2f} s" for v in vals)] for label, vals in (("cold (empty cache)", cold),
                                                                                        ("warm (cache filled)", warm))])
-    inside, shell = shell_times(args.repeat)
+    inside, shell, shell_cpu = shell_times(args.repeat)
     start += (f"\n\n`qreg3d register` from a shell on 3DMatch pair 0 (K = 5000, 5 %, .npy inputs, warm cache): "
-              f"{shell:.2f} s against {inside:.2f} s in-process (+{shell - inside:.2f} s), fastest of "
-              f"{args.repeat + 1}.")
-    print(table + "\n\n" + start)
+              f"{shell:.2f} s (CPU {shell_cpu:.2f} s) against {inside:.2f} s in-process (+{shell - inside:.2f} s), "
+              f"fastest of {args.repeat + 1}.")
+    text = table + "\n\nqreg's two-point step (K = 5000 at 0.3 / 0.2 % inliers):\n\n" + low + "\n\n" + start
+    print(text)
     if args.out:
         with open(args.out, "w") as f:
-            f.write(f"`python benchmarks/peers_speed.py --pairs {args.pairs} --repeat {args.repeat}`\n\n"
-                    + table + "\n\n" + start + "\n")
+            f.write(f"`python benchmarks/peers_speed.py --pairs {args.pairs} --repeat {args.repeat}`\n\n" + text + "\n")
 
 
 if __name__ == "__main__":
