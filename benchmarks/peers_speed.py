@@ -113,8 +113,8 @@ def summary_row(setting, times, ok):
 
 
 def shell_times(repeat):
-    """(in-process s, shell s, shell CPU s): the fastest of ``repeat`` warm ``register`` calls on pair 0 (K = 5000, 5 %) in this
-    process, and of ``python -m qreg3d register`` on the same clouds and matches (.npy files) from a shell."""
+    """(in-process s, shell s, shell CPU s): the fastest of ``repeat`` warm ``register`` calls on pair 0 (K = 5000,
+    5 %) in this process, and of ``python -m qreg3d register`` on the same clouds and matches (.npy) from a shell."""
     pr = load_fragment_pairs(require_data("3dmatch"), voxel_size=0.025)[0]
     c, _ = correspondences_from_ground_truth(pr.source, pr.target, pr.transformation, 5000, 0.05, seed=0,
                                              match_radius=0.025)
