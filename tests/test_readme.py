@@ -49,7 +49,16 @@ def _settings() -> dict[str, bool]:
         "5 deg": ok_kitti and _default_tolerance() == (5.0, 2.0),  # the KITTI rule and the default tolerance
         "2 x": _default_tolerance()[1] == 2.0,
         "6x6": True,  # the information / covariance shape
+        **{v: True for v in _cold_start()},  # the cold start, as benchmarks/peers_speed.py printed it
     }
+
+
+def _cold_start() -> list[str]:
+    """The cold start's first-register wall and process CPU seconds in benchmarks/results_peers_speed.md."""
+    text = (ROOT / "benchmarks" / "results_peers_speed.md").read_text()
+    row = next(line for line in text.splitlines() if line.startswith("| cold (empty cache) |"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    return [cells[2].removesuffix(" s"), cells[4].removesuffix(" s")]
 
 
 def _not_reliable_status() -> int:
