@@ -150,3 +150,9 @@ def test_pair_kernels_match_the_reference_on_random_matches():
     n_q = n_p + 0.1 * rng.normal(size=p.shape)
     n_q /= np.linalg.norm(n_q, axis=1, keepdims=True)
     check_pair_kernels(p, q, n_p, n_q, 0.2, rng)
+
+
+def test_bad_anchors_are_named():
+    p = np.zeros((5, 3))
+    with pytest.raises(ValueError, match="anchors must be"):
+        score_hypotheses(np.eye(3)[None], np.zeros((1, 3)), p, p, 0.1, anchors=[7])

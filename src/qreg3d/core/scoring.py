@@ -232,6 +232,10 @@ def score_hypotheses(R, t, p, q, threshold: float, weights=None, *, sequential: 
     if H == 0:
         raise ValueError("no hypotheses to score")
     if anchors is not None:
+        anchors = np.asarray(anchors)
+        if anchors.shape != (H,) or not np.issubdtype(anchors.dtype, np.integer) or \
+                (H and (anchors.min() < 0 or anchors.max() >= len(p))):
+            raise ValueError(f"anchors must be ({H},) int indices into the {len(p)} correspondences")
         support, exact = _anchored_support(R, t, anchors, p, q, threshold, weights, sequential, seed)
     else:
         support, exact = _expanded_support(R, t, p, q, threshold, weights, sequential, seed)
