@@ -10,7 +10,7 @@ from scipy.spatial import cKDTree
 
 from ..core import kernels
 from ..core.hypotheses import (PAIR_SIGNS, PROPER_SIGNS, consistent_spectra, distinct_spectrum, hypotheses_from_frames,
-                          hypotheses_from_oriented_pairs, oriented_pair_consistency)
+                          hypotheses_from_oriented_pairs)
 from ..core.refine import LocalOptimisationOptions, multi_start_local_optimisation
 from ..core.scoring import Scores, score_hypotheses
 from ..core.support import NormalGatedResiduals, distance_polish, score_hypotheses_normals
@@ -90,7 +90,6 @@ SUPPORT_MODES = ("distance", "normals", "normals-profile")
 TWO_POINT_MIN_LENGTH = 4.0  # pair length in thresholds: d = p_j - p_i to a few degrees with ~1 cm noise
 TWO_POINT_ANGLE_TOL = 20.0  # degrees; most true near-planar matches' normals agree within it (docs/quality.md)
 TWO_POINT_QUERY = 256  # nearest matched points searched for the neighbours beyond the minimum length
-TWO_POINT_CHUNK = 16  # anchors per batch of (chunk, K, 3) pair vectors
 
 
 @dataclass
@@ -246,8 +245,9 @@ class _Search:
         self.cos_min = float(np.cos(np.radians(options.support_angle)))
         self.w_max = 1.0 if self.weights is None else max(float(np.max(self.weights)), 1e-300)
 
-    def score(self, R, t):
-        """Section 3.3's support; "normals": an inlier's quadric normals must agree (core/support)."""
+    def score(self, R, t, anchors=None):
+        """Section 3.3's support; "normals": an inlier's quadric normals must agree (core/support).  ``anchors``
+        (H,): a match each hypothesis maps within tau (the compiled anchored counts, distance support only)."""
         problem, options = self.problem, self.options
         if options.support != "distance":
             return score_hypotheses_normals(R, t, problem.p, problem.q, self.fr.normals_p, self.fr.normals_q,
@@ -255,7 +255,7 @@ class _Search:
                                             profile=options.support == "normals-profile",
                                             sequential=options.scoring == "sequential", seed=problem.seed)
         return score_hypotheses(R, t, problem.p, problem.q, problem.threshold, self.weights,
-                                sequential=options.scoring == "sequential", seed=problem.seed)
+                                sequential=options.scoring == "sequential", seed=problem.seed, anchors=anchors)
 
     def with_two_point(self, R, t, anchors, scores):
         """The hypotheses plus the two-point ones (QRegOptions.two_point), scored; merged (R, t, anchors, scores)."""
@@ -264,7 +264,7 @@ class _Search:
         self.diagnostics["two_point_hypotheses"] = len(R2)
         if not len(R2):
             return R, t, anchors, scores
-        s2 = self.score(R2, t2)
+        s2 = self.score(R2, t2, anchors=pairs[:, 0])  # each two-point pose maps its first match within tau
         return (np.concatenate([R, R2]), np.concatenate([t, t2]), np.concatenate([anchors, pairs[:, 0]]),
                 merge_scores(scores, s2))
 
@@ -315,7 +315,8 @@ def two_point_hypotheses(problem: Problem, fr: PatchFrames, degenerate, anchors,
     """
     p, q, tau, K = problem.p, problem.q, problem.threshold, len(problem.p)
     min_length = TWO_POINT_MIN_LENGTH * tau
-    parts = []
+    tests = dict(min_length=min_length, angle_tol=TWO_POINT_ANGLE_TOL)  # core.hypotheses.oriented_pair_consistency
+    pairs, cols = [np.empty((0, 2), np.int64)], [np.empty(0, np.int64)]
     if options.two_point in ("neighbours", "both") and degenerate.any() and options.two_point_neighbours > 0:
         centres = np.flatnonzero(degenerate)
         dist, idx = cKDTree(p).query(p[centres], k=min(TWO_POINT_QUERY, K))
@@ -323,26 +324,20 @@ def two_point_hypotheses(problem: Problem, fr: PatchFrames, degenerate, anchors,
         far = dist > min_length
         # the first m neighbours beyond the minimum length (kd-tree order: ascending distance)
         keep = far & (np.cumsum(far, axis=1) <= options.two_point_neighbours)
-        rows, cols = np.nonzero(keep)
-        parts.append(np.stack([centres[rows], idx[rows, cols]], axis=1))
+        rows, cols_n = np.nonzero(keep)
+        found = np.stack([centres[rows], idx[rows, cols_n]], axis=1).astype(np.int64)
+        rows, c = np.nonzero(kernels.oriented_pair_consistency(p, q, fr.normals_p, fr.normals_q, found, tau,
+                                                               **tests))
+        pairs.append(found[rows]), cols.append(c)
     if options.two_point in ("anchors", "both") and options.two_point_anchors > 0:
         order = anchors[np.lexsort((np.arange(len(support)), -support))]
         first = np.sort(np.unique(order, return_index=True)[1])[:options.two_point_anchors]
-        top = order[first]
-        # length consistency first (cheap, rejects most pairs), then the normal tests on the survivors; in chunks
-        # of anchors so the (chunk, K) distance arrays stay small whatever K is
-        for s in range(0, len(top), TWO_POINT_CHUNK):
-            a = top[s:s + TWO_POINT_CHUNK]
-            dA = np.linalg.norm(p[None] - p[a, None], axis=-1)
-            dB = np.linalg.norm(q[None] - q[a, None], axis=-1)
-            rows, cols = np.nonzero((np.abs(dA - dB) < 2 * tau) & (dA > min_length))
-            parts.append(np.stack([a[rows], cols], axis=1))
-    pairs = np.concatenate(parts).astype(np.int64) if parts else np.empty((0, 2), np.int64)
-    ok = oriented_pair_consistency(p, q, fr.normals_p, fr.normals_q, pairs, tau, min_length=min_length,
-                                   angle_tol=TWO_POINT_ANGLE_TOL)
-    rows, cols = np.nonzero(ok)
-    R, t = hypotheses_from_oriented_pairs(p, q, fr.normals_p, fr.normals_q, pairs[rows], PAIR_SIGNS[cols])
-    return R, t, pairs[rows]
+        # compiled: the length consistency (cheap, rejects most pairs), then the normal tests on the survivors
+        found, c = kernels.oriented_anchor_pairs(p, q, fr.normals_p, fr.normals_q, order[first], tau, **tests)
+        pairs.append(found), cols.append(c)
+    pairs, cols = np.concatenate(pairs), np.concatenate(cols)
+    R, t = hypotheses_from_oriented_pairs(p, q, fr.normals_p, fr.normals_q, pairs, PAIR_SIGNS[cols])
+    return R, t, pairs
 
 
 def merge_scores(a: Scores, b: Scores) -> Scores:
@@ -354,5 +349,5 @@ def merge_scores(a: Scores, b: Scores) -> Scores:
                   best_cost=b.best_cost if take_b else a.best_cost, exact=np.concatenate([a.exact, b.exact]))
 
 __all__ = ["DEFAULT_SPECTRUM_TOL", "FIT_CHUNK", "FRAME_KINDS", "PatchFrames", "QReg", "QRegOptions", "SUPPORT_MODES",
-           "TWO_POINT_ANGLE_TOL", "TWO_POINT_CHUNK", "TWO_POINT_MIN_LENGTH", "TWO_POINT_MODES", "TWO_POINT_QUERY",
+           "TWO_POINT_ANGLE_TOL", "TWO_POINT_MIN_LENGTH", "TWO_POINT_MODES", "TWO_POINT_QUERY",
            "correspondence_frames", "merge_scores", "two_point_hypotheses"]
