@@ -237,9 +237,9 @@ def test_kiss_matcher_raw_scans_end_to_end(room):
     assert res.diagnostics["num_matches"] > res.diagnostics["kiss_final_inliers"] >= 30
     assert {"voxelization", "features", "matching", "pruning", "solver", "total"} <= set(res.timings)
     for too_small in (0.001, 0.005):  # KISS-Matcher itself raises a RuntimeError at exactly 5 mm
-        with pytest.raises(ValueError, match="voxel_size must be > 0.005"):
+        with pytest.raises(ValueError, match=r"voxel_size \(KISS-Matcher's own limit\) must be a number > 0.005"):
             kiss_matcher_register_clouds(pair.source, pair.target, voxel_size=too_small)
-    with pytest.raises(ValueError, match=r"source: expected a non-empty \(N, 3\)"):
+    with pytest.raises(ValueError, match=r"source: expected shape \(N, 3\)"):
         kiss_matcher_register_clouds(pair.source[:, :2], pair.target, voxel_size=0.05)
 
 

@@ -81,11 +81,11 @@ def test_given_correspondences_run_its_ransac_alone():
 
 def test_bad_use_gives_a_clear_error(room):
     for bad in (0, -0.05, float("nan")):
-        with pytest.raises(ValueError, match="voxel_size must be a positive number"):
+        with pytest.raises(ValueError, match="voxel_size must be a number > 0"):
             open3d_feature_ransac(room.source, room.target, bad)
-    with pytest.raises(ValueError, match=r"source: expected a non-empty \(N, 3\)"):
+    with pytest.raises(ValueError, match=r"source: expected shape \(N, 3\)"):
         open3d_feature_ransac(room.source[:, :2], room.target, 0.05)
-    with pytest.raises(ValueError, match="iterations must be >= 1"):
+    with pytest.raises(ValueError, match="iterations must be an integer >= 1"):
         open3d_feature_ransac(room.source, room.target, 0.05, Open3DFeatureRANSACOptions(iterations=0))
     with pytest.raises(ValueError, match=r"source: 1 point\(s\) after 100 voxel downsampling"):
         open3d_feature_ransac(room.source, room.target, 100.0)

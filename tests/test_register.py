@@ -126,10 +126,11 @@ def test_accepts_other_dtypes_and_torch_like_inputs():
 @pytest.mark.parametrize("make, exc, words", [
     (lambda s, c: dict(source=s[:, :2]), ValueError, "source: expected shape (N, 3)"),
     (lambda s, c: dict(target=np.where(np.arange(len(s))[:, None] == 5, np.nan, s)), ValueError, "NaN"),
-    (lambda s, c: dict(source=s[:20], correspondences=np.zeros((5, 2), int)), ValueError, "too few for k=50"),
+    (lambda s, c: dict(source=s[:20], correspondences=np.zeros((5, 2), int)), ValueError,
+     "source: 20 points for k=50 neighbours, too few (at least 50)"),
     (lambda s, c: dict(correspondences=c + len(s)), ValueError, "out of range"),
     (lambda s, c: dict(correspondences=-c - 1), ValueError, "out of range"),
-    (lambda s, c: dict(correspondences=c[:2]), ValueError, "at least 3 correspondences"),
+    (lambda s, c: dict(correspondences=c[:2]), ValueError, "2 correspondences, too few (at least 3)"),
     (lambda s, c: dict(correspondences=c.astype(float)), TypeError, "integers"),
     (lambda s, c: dict(correspondences=c[:, :1]), ValueError, "(K, 2)"),
     (lambda s, c: dict(correspondences=(s[:10], s[:9])), ValueError, "10 source points but 9"),

@@ -113,7 +113,7 @@ def test_few_correspondences_and_bad_options():
     src, tgt, corr, R, _, _ = random_problem(12, 1.0, seed=2, noise=0.0)
     res = qreg3d.register(src, tgt, corr, method="sc2pcr", inlier_threshold=0.03)  # K < k2 < k1
     assert rotation_error(res.rotation, R) < 1e-3 and res.diagnostics["num_seeds"] == 1
-    with pytest.raises(ValueError, match="k2 <= k1"):
+    with pytest.raises(ValueError, match=r"k1 \(at least k2\) must be an integer >= 20, got 10"):
         qreg3d.register(src, tgt, corr, method="sc2pcr", k1=10, k2=20)
     with pytest.raises(TypeError, match="no option"):
         qreg3d.register(src, tgt, corr, method="sc2pcr", ratio=0.2)

@@ -71,10 +71,10 @@ def test_qreg_registers_with_each_support(room, support):
 def test_bad_support_options_name_the_problem():
     x = np.random.default_rng(0).normal(size=(200, 3))
     c = np.c_[np.arange(50), np.arange(50)]
-    for opt, what in ((dict(support="frames"), "support must be one of"),
-                      (dict(support_angle=0.0), "support_angle must be"),
-                      (dict(support_angle=float("nan")), "support_angle must be"),
-                      (dict(support_angle=120.0), "support_angle must be")):
+    for opt, what in ((dict(support="frames"), "unknown support 'frames'; available: distance, normals"),
+                      (dict(support_angle=0.0), r"support_angle must be a number in \(0, 90\]"),
+                      (dict(support_angle=float("nan")), r"support_angle must be a number in \(0, 90\]"),
+                      (dict(support_angle=120.0), r"support_angle must be a number in \(0, 90\]")):
         with pytest.raises(ValueError, match=what):
             qreg3d.register(x, x, c, method="qreg", **opt)
 

@@ -82,23 +82,6 @@ def test_filter_rejects_inconsistent_pairs():
     assert not accepted(n_=unit(along), m_=unit(along) @ R.T).any()
 
 
-@pytest.mark.parametrize("bad", ["pairs", "normals", "signs"])
-def test_shape_errors(bad):
-    p = np.zeros((4, 3))
-    pairs, normals, signs = np.array([[0, 1]]), np.ones((4, 3)), np.ones((1, 2))
-    if bad == "pairs":
-        pairs = np.array([0, 1])
-    elif bad == "normals":
-        normals = np.ones((3, 3))
-    else:
-        signs = np.ones((2, 2))
-    with pytest.raises(ValueError, match=bad):
-        hypotheses_from_oriented_pairs(p, p, normals, np.ones((4, 3)), pairs, signs)
-    if bad != "signs":
-        with pytest.raises(ValueError, match=bad):
-            oriented_pair_consistency(p, p, normals, np.ones((4, 3)), pairs, 0.1, min_length=0.0)
-
-
 def test_unknown_two_point_mode_is_an_error():
     rng = np.random.default_rng(0)
     x = rng.normal(size=(200, 3))
@@ -140,20 +123,14 @@ def test_off_adds_no_hypotheses(room):
     assert "two_point_hypotheses" not in res.diagnostics and res.num_hypotheses == 4 * res.diagnostics["num_valid"]
 
 
-def test_bad_pairs_and_two_point_options_name_the_problem():
+def test_bad_two_point_options_name_the_problem():
+    # (the pairs themselves are built by qreg, so core.hypotheses trusts them: issue 20, validation once)
     rng = np.random.default_rng(0)
-    p, n = rng.normal(size=(10, 3)), rng.normal(size=(10, 3))
-    with pytest.raises(ValueError, match=r"indices must lie in \[0, 10\)"):
-        hypotheses_from_oriented_pairs(p, p, n, n, np.array([[0, 20]]))
-    with pytest.raises(ValueError, match=r"indices must lie in \[0, 10\)"):
-        hypotheses_from_oriented_pairs(p, p, n, n, np.array([[-1, 2]]))
-    with pytest.raises(ValueError, match="integer correspondence indices"):
-        hypotheses_from_oriented_pairs(p, p, n, n, np.array([[0.5, 1.0]]))
     x = rng.normal(size=(200, 3))
     c = np.c_[np.arange(50), np.arange(50)]
     for opt, what in ((dict(two_point_anchors=-1), "two_point_anchors must be an integer >= 0"),
                       (dict(two_point_anchors=1.5), "two_point_anchors must be an integer >= 0"),
                       (dict(two_point_neighbours=-3), "two_point_neighbours must be an integer >= 0"),
-                      (dict(two_point_below=float("nan")), "two_point_below must be a number >= 0")):
+                      (dict(two_point_below=float("nan")), r"two_point_below must be a number in \[0, inf\]")):
         with pytest.raises(ValueError, match=what):
             qreg3d.register(x, x, c, method="qreg", **opt)

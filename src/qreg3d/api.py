@@ -9,7 +9,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .checks import as_points, check_scores, check_threshold, correspondence_points, integer, real_number
+from .checks import (NEIGHBOURS, POSITIVE, as_points, at_least, check_scores, check_threshold, correspondence_points,
+                     integer, one_of)
 from .core import kernels
 from .core.verdict import judge
 from .estimators import Problem, get_estimator
@@ -156,9 +157,7 @@ def _problem(estimator, method, source, target, correspondences, scores, inlier_
     source, target = as_points(source, "source"), as_points(target, "target")
     k, seed = _neighbours(k, source, target), integer(seed, "seed")
     p, q = correspondence_points(correspondences, source, target)
-    if len(p) < estimator.min_correspondences:
-        raise ValueError(f"method {method!r} needs at least {estimator.min_correspondences} correspondences, "
-                         f"got {len(p)}")
+    at_least(f"method {method!r}", len(p), estimator.min_correspondences, "correspondences")
     scores = check_scores(scores, len(p))
     # sliding-midpoint trees: half the build time of the default balanced ones, the same exact queries (docs/speed.md)
     trees = [cKDTree(x, balanced_tree=False, compact_nodes=False) for x in (source, target)]
@@ -168,8 +167,8 @@ def _problem(estimator, method, source, target, correspondences, scores, inlier_
 
 
 def _check_refine(refine) -> None:
-    if refine not in (None, "icp"):
-        raise ValueError(f"refine must be None or 'icp', got {refine!r}")
+    if refine is not None:
+        one_of("refine", refine, ("icp",))
 
 
 def _refine_icp(est, source, target, T, threshold) -> None:
@@ -197,11 +196,9 @@ def _options(estimator, method: str, options: dict):
 
 def _neighbours(k, source: np.ndarray, target: np.ndarray) -> int:
     """k as an int >= 9 (8 quadric coefficients) that both clouds can supply."""
-    if integer(k, "k") < 9:
-        raise ValueError(f"k must be an integer >= 9 (8 quadric coefficients), got {k!r}")
+    NEIGHBOURS.check("k", integer(k, "k"))
     for cloud, name in ((source, "source"), (target, "target")):
-        if len(cloud) < k:
-            raise ValueError(f"{name}: {len(cloud)} points are too few for k={k} neighbours")
+        at_least(name, len(cloud), k, f"points for k={k} neighbours")
     return int(k)
 
 
@@ -232,13 +229,10 @@ def _tolerance(tolerance, threshold: float):
     """None (the default rule) or a checked (degrees, translation) pair of positive finite numbers."""
     if tolerance is None:
         return None
-    try:
-        deg, trans = (float(real_number(v, "tolerance")) for v in tolerance)
-    except (TypeError, ValueError):
-        raise ValueError(f"tolerance must be (degrees, translation), two positive numbers, got {tolerance!r}") from None
-    if not (np.isfinite(deg) and np.isfinite(trans) and deg > 0 and trans > 0):
-        raise ValueError(f"tolerance must be two positive finite numbers (degrees, translation), got {tolerance!r}")
-    return deg, trans
+    if not (isinstance(tolerance, (tuple, list, np.ndarray)) and len(tolerance) == 2):
+        raise ValueError(f"tolerance must be (degrees, translation), two positive numbers, got {tolerance!r}")
+    return tuple(float(POSITIVE.check(f"tolerance {what}", v))
+                 for v, what in zip(tolerance, ("degrees", "translation")))
 
 
 def register_clouds(source, target, *, voxel_size: float, method: str = "qreg", features: str = "fpfh",

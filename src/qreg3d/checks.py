@@ -1,5 +1,9 @@
 """Checks of user-given settings shared by the API, the command line and ``bench``: one vocabulary of ranges
-(:class:`Bounds`), type checks that name the argument.  It imports nothing from the package (the ground floor)."""
+(:class:`Bounds`), choices (:func:`one_of`), shapes (:func:`as_points`, :func:`transform`), counts
+(:func:`at_least`) and option dataclasses checked field by field when built (:class:`Checked`).  Validation
+happens once, at the entry points (``register``, the readers, the command line, the config parsers, an
+estimator's ``Options``); the code behind them trusts its callers.  It imports nothing from the package (the
+ground floor)."""
 from __future__ import annotations
 
 import argparse
@@ -7,37 +11,49 @@ import math
 
 import numpy as np
 
-__all__ = ["Bounds", "NEIGHBOURS", "NON_NEGATIVE", "NON_NEGATIVE_INT", "NUM_CORRESPONDENCES", "POSITIVE", "POSITIVE_INT", "RATIO",
-           "as_points", "check_scores", "check_threshold", "correspondence_points", "integer", "one_of",
-           "only_with", "real_number"]
+__all__ = ["Bounds", "Checked", "NEIGHBOURS", "NON_NEGATIVE", "NON_NEGATIVE_INT", "NUM_CORRESPONDENCES", "POSITIVE",
+           "POSITIVE_INT", "RATIO", "as_points", "at_least", "check_fields", "check_scores", "check_threshold",
+           "correspondence_points", "integer", "one_of", "only_with", "point_indices", "real_number", "transform"]
 
 
 class Bounds:
     """The allowed values of a numeric option: an argparse ``type=`` and a plain check, written once.
 
-    ``Bounds(int, 1)``: integers >= 1; ``Bounds(float, 0, open_low=True, high=1)``: numbers in (0, 1].
+    ``Bounds(int, 1)``: integers >= 1; ``Bounds(float, 0, open_low=True, high=1)``: numbers in (0, 1];
+    ``high=math.inf`` admits inf itself (e.g. "always"); :meth:`or_none` admits None too.
     """
 
-    def __init__(self, cast, low, *, open_low: bool = False, high=None):
-        self.cast, self.low, self.open_low, self.high = cast, low, open_low, high
+    def __init__(self, cast, low, *, open_low: bool = False, high=None, open_high: bool = False):
+        self.cast, self.low, self.open_low, self.high, self.open_high = cast, low, open_low, high, open_high
+        self.none = False
+
+    def or_none(self) -> "Bounds":
+        """The same range, None allowed (an option whose None means "the default rule")."""
+        other = Bounds(self.cast, self.low, open_low=self.open_low, high=self.high, open_high=self.open_high)
+        other.none = True
+        return other
 
     def describe(self) -> str:
         kind = "an integer" if self.cast is int else "a number"
         if self.high is not None:
-            return f"{kind} in {'(' if self.open_low else '['}{self.low:g}, {self.high:g}]"
+            return (f"{kind} in {'(' if self.open_low else '['}{self.low:g}, "
+                    f"{self.high:g}{')' if self.open_high else ']'}")
         return f"{kind} {'>' if self.open_low else '>='} {self.low:g}"
 
     def contains(self, value) -> bool:
-        if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
             return False
         if self.cast is int and not isinstance(value, (int, np.integer)):
             return False
-        if not math.isfinite(value) or value < self.low or (self.open_low and value == self.low):
+        if math.isnan(value) or (math.isinf(value) and not (value > 0 and self.high == math.inf)):
             return False
-        return self.high is None or value <= self.high
+        if value < self.low or (self.open_low and value == self.low):
+            return False
+        return self.high is None or value < self.high or (value == self.high and not self.open_high)
 
     def check(self, name: str, value, *, optional: bool = False):
         """``value`` if allowed (``optional``: None too), else ValueError naming ``name`` and the range."""
+        optional = optional or self.none
         if not (self.contains(value) or (optional and value is None)):
             raise ValueError(f"{name} must be {self.describe()}{' or None' if optional else ''}, got {value!r}")
         return value
@@ -66,6 +82,44 @@ def one_of(name: str, value, choices):
     if not isinstance(value, str) or value not in choices:
         raise ValueError(f"unknown {name} {value!r}; available: {', '.join(map(str, choices))}")
     return value
+
+
+def at_least(name: str, count: int, need: int, what: str) -> int:
+    """``count`` if it is >= ``need``, else ValueError ``"<name>: <count> <what>, too few (at least <need>)"``
+    (too few points in a cloud, matches for a method, clouds for a registration).
+
+    Example:
+        >>> at_least("source", 12, 9, "points for k=9 neighbours")
+        12
+    """
+    if count < need:
+        raise ValueError(f"{name}: {count} {what}, too few (at least {need})")
+    return count
+
+
+def check_fields(options, spec: dict):
+    """``options`` if each field named in ``spec`` is allowed: a :class:`Bounds` (the field's range) or a tuple
+    of strings (its choices, :func:`one_of`); else ValueError naming the first field outside."""
+    for name, allowed in spec.items():
+        value = getattr(options, name)
+        if isinstance(allowed, Bounds):
+            allowed.check(name, value)
+        else:
+            one_of(name, value, allowed)
+    return options
+
+
+class Checked:
+    """Mixin of an options dataclass: the ``CHECKS`` of its class and of its bases (field -> :class:`Bounds` or
+    choices) are verified by :func:`check_fields` when an instance is built, so code given one trusts it."""
+
+    CHECKS = {}
+
+    def __post_init__(self):
+        spec = {}
+        for cls in reversed(type(self).__mro__):
+            spec.update(cls.__dict__.get("CHECKS", {}))
+        check_fields(self, spec)
 
 
 def only_with(option: str, given: bool, allowed: bool, context: str) -> None:
@@ -124,6 +178,19 @@ def point_indices(x, n: int, name: str) -> np.ndarray:
     if a.size and (a.min() < 0 or a.max() >= n):
         raise ValueError(f"{name} must lie in [0, {n}) ({n} points), got {a.min()} .. {a.max()}")
     return a.astype(np.int64)
+
+
+def transform(x, name: str) -> np.ndarray:
+    """(4, 4) float64 copy of a finite matrix (a pose, source -> target), else ValueError naming ``name``."""
+    try:
+        T = np.array(x, dtype=np.float64)
+    except (TypeError, ValueError):
+        T = None
+    if T is None or T.shape != (4, 4) or not np.isfinite(T).all():
+        got = (f"{type(x).__name__} {x!r}"[:80] if T is None else f"shape {T.shape}" if T.shape != (4, 4)
+               else "NaN or inf")
+        raise ValueError(f"{name}: expected a finite (4, 4) matrix, got {got}")
+    return T
 
 
 def correspondence_points(correspondences, source: np.ndarray, target: np.ndarray):

@@ -13,7 +13,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from .checks import as_points
+from .checks import POSITIVE, as_points, at_least, transform
 from .geometry import transform_points
 
 __all__ = ["REFINE_SCHEDULE", "IcpResult", "icp", "information_matrix", "point_normals", "refine_pose", "se3_exp"]
@@ -115,13 +115,9 @@ def icp(source,
         True
     """
     source, target = as_points(source, "source"), as_points(target, "target")
-    if not (np.isfinite(max_distance) and max_distance > 0):
-        raise ValueError(f"max_distance must be a positive finite number, got {max_distance!r}")
-    if len(target) < 3:
-        raise ValueError(f"target: {len(target)} points are too few for ICP (at least 3)")
-    T = np.eye(4) if init is None else np.array(init, dtype=np.float64)
-    if T.shape != (4, 4) or not np.isfinite(T).all():
-        raise ValueError(f"init: expected a finite (4, 4) matrix, got shape {T.shape}")
+    POSITIVE.check("max_distance", max_distance)
+    at_least("target", len(target), 3, "points for ICP")
+    T = np.eye(4) if init is None else transform(init, "init")
     tree = cKDTree(target)
     normals = point_normals(target, tree) if target_normals is None else np.asarray(target_normals, np.float64)
     done, r, q = 0, np.zeros(0), target[:0]

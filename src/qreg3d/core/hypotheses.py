@@ -79,18 +79,8 @@ def _frame_about(xp, v):
 
 
 def _pair_arrays(p, q, normals_p, normals_q, pairs):
+    # no checks here: the pairs are built by the estimator (qreg's two-point search) from arrays register checked
     xp = array_namespace(p, q)
-    if p.ndim != 2 or p.shape[-1] != 3 or q.shape != p.shape or normals_p.shape != p.shape \
-            or normals_q.shape != p.shape:
-        raise ValueError(f"p, q, normals_p, normals_q must all be (K, 3), got {tuple(p.shape)}, {tuple(q.shape)}, "
-                         f"{tuple(normals_p.shape)}, {tuple(normals_q.shape)}")
-    if pairs.ndim != 2 or pairs.shape[-1] != 2:
-        raise ValueError(f"pairs must be (P, 2) correspondence indices, got shape {tuple(pairs.shape)}")
-    if not xp.isdtype(pairs.dtype, "integral"):
-        raise ValueError(f"pairs must be integer correspondence indices, got dtype {pairs.dtype}")
-    if pairs.shape[0] and (int(xp.min(pairs)) < 0 or int(xp.max(pairs)) >= p.shape[0]):
-        raise ValueError(f"pairs: indices must lie in [0, {p.shape[0]}) (K = {p.shape[0]} correspondences), got "
-                         f"{int(xp.min(pairs))} .. {int(xp.max(pairs))}")
     i, j = pairs[:, 0], pairs[:, 1]
     take = lambda a, k: xp.take(a, k, axis=0)  # noqa: E731
     return xp, i, j, take(p, i), take(p, j), take(q, i), take(q, j), take(normals_p, i), take(normals_p, j), \
@@ -108,7 +98,7 @@ def hypotheses_from_oriented_pairs(p, q, normals_p, normals_q, pairs, signs=None
 
     Args:
         p, q: (K, 3) source / target points.  normals_p, normals_q: (K, 3) unit normals (source / target frame).
-        pairs: (P, 2) int correspondence indices (i, j).
+        pairs: (P, 2) int correspondence indices (i, j) in [0, K), not checked (the estimator builds them).
         signs: (P, 2) signs (+1 / -1) of the target normals ``m_i, m_j`` of each pair (default all +1), e.g. the
             rows of :data:`PAIR_SIGNS` that :func:`oriented_pair_consistency` accepts.
     Returns:
@@ -117,8 +107,6 @@ def hypotheses_from_oriented_pairs(p, q, normals_p, normals_q, pairs, signs=None
     xp, _, _, pi, pj, qi, qj, ni, nj, mi, mj = _pair_arrays(p, q, normals_p, normals_q, pairs)
     if signs is not None:
         signs = xp.asarray(signs, dtype=p.dtype, device=device(p))
-        if signs.shape != pairs.shape:
-            raise ValueError(f"signs must be (P, 2) like pairs, got {tuple(signs.shape)}")
         mi, mj = mi * signs[:, :1], mj * signs[:, 1:]
     Fs, Ft = _frame_about(xp, _unit(xp, pj - pi)), _frame_about(xp, _unit(xp, qj - qi))
     # normals in the frames: column 0 along d (resp. e); R = Ft Rx(theta) Fs^T with Rx about the first axis

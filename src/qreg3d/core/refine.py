@@ -13,6 +13,7 @@ import numpy as np
 from array_api_compat import array_namespace, device
 from scipy.spatial.transform import Rotation
 
+from ..checks import Checked
 from ..geometry import cross_rows
 from . import kernels
 from .scoring import rotate_each, squared_residuals, truncated_cost
@@ -100,7 +101,7 @@ def point_to_plane_step(R, t, p, q, normals, weights, plane_weight: float = 4.0,
 
 
 @dataclass
-class LocalOptimisationOptions:
+class LocalOptimisationOptions(Checked):
     """The local optimisation options of ``qreg`` and ``rl`` (one set, shared by both estimators).
 
     Attributes:
@@ -127,6 +128,8 @@ class LocalOptimisationOptions:
     lo_threshold_multiplier: float = 3.0
     lo_steps: int = 4
     lo_sample_size: int = 12
+
+    CHECKS = {"lo_anchor_pick": ("msac", "normals")}
 
 
 @dataclass
@@ -361,8 +364,6 @@ def multi_start_local_optimisation(R, t, support, best: int, p, q, normals, thre
         squared residuals of poses for every refit and cost (:func:`_refit_shrinking`).
     Returns: (LocalOptimisationResult, diagnostics dict).
     """
-    if options.lo_anchor_pick not in ("msac", "normals"):
-        raise ValueError(f"lo_anchor_pick must be 'msac' or 'normals', got {options.lo_anchor_pick!r}")
     centre = p.mean(axis=0)
     starts = top_distinct(R, t, support, best, options.lo_candidates, threshold, centre)
     w = np.ones(len(p)) if weights is None else np.asarray(weights, dtype=np.float64)

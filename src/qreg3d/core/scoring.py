@@ -171,9 +171,7 @@ def score_hypotheses(R, t, p, q, threshold: float, weights=None, *, sequential: 
         the hypotheses counted on all K; the others' support is their count scaled by K / (correspondences seen).
     """
     R, t, p, q = (np.asarray(a, dtype=np.float64) for a in (R, t, p, q))
-    H, K = len(R), len(p)
-    if H == 0:
-        raise ValueError("no hypotheses to score")
+    H, K = len(R), len(p)  # H >= 1: every caller (the estimators) returns before scoring no hypothesis
     h, c = _features(R, t, p, q)
     thr2 = np.float32(threshold**2)
     w32 = None if weights is None else np.asarray(weights, dtype=np.float32)

@@ -147,9 +147,7 @@ def score_hypotheses_normals(R, t, p, q, n_p, n_q, threshold: float, weights=Non
         50.0
     """
     R, t, p, q, n_p, n_q = (np.asarray(a, dtype=np.float64) for a in (R, t, p, q, n_p, n_q))
-    H, K = len(R), len(p)
-    if H == 0:
-        raise ValueError("no hypotheses to score")
+    H, K = len(R), len(p)  # H >= 1, as in score_hypotheses
     h, c = scoring._features(R, t, p, q)
     h = np.concatenate([h, R.reshape(-1, 9).astype(np.float32)], axis=1)
     c = np.concatenate([c, _normal_columns(n_p, n_q, np.float32)], axis=0)

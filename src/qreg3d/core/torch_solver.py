@@ -19,6 +19,7 @@ import numpy as np
 import torch
 from torch.utils.checkpoint import checkpoint
 
+from ..checks import one_of
 from .hypotheses import PROPER_SIGNS, hypotheses_from_frames
 from .surface import Frames, fit_local_quadrics, local_frames, neighbourhoods
 
@@ -175,6 +176,7 @@ def pose_loss(scores, eps, gamma: float, kind: str = "l1", detach_target: bool =
             also flow through eps into the poses and the points (e.g. the matcher's soft coordinates).
     Returns: scalar loss.
     """
+    one_of("pose loss kind", kind, ("l1", "l2", "bce"))
     target = 1 - torch.clamp(eps, max=gamma) / gamma
     if detach_target:
         target = target.detach()
@@ -182,7 +184,5 @@ def pose_loss(scores, eps, gamma: float, kind: str = "l1", detach_target: bool =
         return (scores - target).abs().mean()
     if kind == "l2":
         return ((scores - target) ** 2).mean()
-    if kind == "bce":
-        log_s, log_1s = torch.log(scores).clamp_min(-100), torch.log1p(-scores).clamp_min(-100)
-        return -(target * log_s + (1 - target) * log_1s).mean()
-    raise ValueError(f"kind must be 'l1', 'l2' or 'bce', got {kind!r}")
+    log_s, log_1s = torch.log(scores).clamp_min(-100), torch.log1p(-scores).clamp_min(-100)  # "bce"
+    return -(target * log_s + (1 - target) * log_1s).mean()

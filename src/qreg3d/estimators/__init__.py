@@ -5,6 +5,7 @@ Adding an estimator is one module (a class with ``Options``, ``min_correspondenc
 """
 from __future__ import annotations
 
+from ..checks import one_of
 from .base import Estimate, Problem
 from .classic import ICP, WeightedKabsch
 from .file_pose import FilePose
@@ -47,10 +48,7 @@ DESCRIPTIONS = {name: text for name, _, text in _REGISTRY}
 
 def get_estimator(name: str):
     """The registered estimator called ``name``; ValueError listing the choices otherwise."""
-    try:
-        return ESTIMATORS[name]
-    except (KeyError, TypeError):
-        raise ValueError(f"unknown method {name!r}; available: {', '.join(sorted(ESTIMATORS))}") from None
+    return ESTIMATORS[one_of("method", name, sorted(ESTIMATORS))]
 
 
 def methods() -> list[str]:
@@ -79,8 +77,7 @@ def cli_methods() -> list[str]:
 
 def check_method(name: str) -> str:
     """``name`` if the command line can run it; ValueError saying why not (unknown, or Python API only)."""
-    if name not in methods():
-        raise ValueError(f"unknown method {name!r}; available: {', '.join(cli_methods())} (see qreg3d methods)")
+    one_of("method", name, methods())
     need = required_options(name)
     if need:
         given = ", ".join(f"{o}=..." for o in need)

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ..checks import as_points, at_least
 from ..core.surface import neighbourhoods, unique_rows
 
 
@@ -144,14 +145,11 @@ class RawScanResult:
 
 
 def raw_scan_points(x, side: str, dtype=np.float64) -> np.ndarray:
-    """(N, 3) contiguous ``dtype`` array of finite points for a peer's raw-scan pipeline; ValueError naming ``side``
-    for a wrong shape, an empty cloud, NaN or inf (qreg3d.checks imports the estimators, so estimators use this)."""
-    x = np.ascontiguousarray(x, dtype=dtype)
-    if x.ndim != 2 or x.shape[1] != 3 or len(x) == 0:
-        raise ValueError(f"{side}: expected a non-empty (N, 3) array of points, got shape {x.shape}")
-    if not np.isfinite(x).all():
-        raise ValueError(f"{side}: contains NaN or infinite coordinates")
-    return x
+    """(N, 3) contiguous ``dtype`` array of finite points, N >= 1, for a peer's raw-scan pipeline (its entry
+    point); ValueError naming ``side`` otherwise (:func:`qreg3d.checks.as_points`)."""
+    x = as_points(x, side)
+    at_least(side, len(x), 1, "points")
+    return np.ascontiguousarray(x, dtype=dtype)
 
 
 def options_with_defaults(options_cls, **defaults):

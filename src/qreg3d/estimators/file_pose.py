@@ -6,8 +6,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
-
+from ..checks import transform
 from .base import Estimate, Problem
 
 
@@ -34,9 +33,7 @@ class FilePose:
         if options.transformation is None:
             raise ValueError("method 'file' reports the pose stored with each pair, and this pair has none "
                              "(datasets that store one: geotransformer-output)")
-        T = np.asarray(options.transformation, dtype=np.float64)
-        if T.shape != (4, 4) or not np.isfinite(T).all():
-            raise ValueError(f"method 'file': transformation must be a finite (4, 4) matrix, got shape {T.shape}")
+        T = transform(options.transformation, "method 'file': transformation")
         return Estimate(T[:3, :3].copy(), T[:3, 3].copy(), num_hypotheses=1)  # the one pose it reports
 
 __all__ = ["FilePose", "FilePoseOptions"]

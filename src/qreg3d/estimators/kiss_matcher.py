@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..checks import Bounds
 from .base import Estimate, Problem, RawScanResult, raw_scan_points
 
 MIN_VOXEL = 5e-3  # KISSMatcherConfig refuses this voxel and smaller ones ("Too small voxel size")
@@ -36,9 +37,8 @@ def _matcher(voxel_size: float):
     """A fresh ``KISSMatcher(KISSMatcherConfig(voxel_size))`` (the config constructor: the float one leaves
     the matcher's stages unset)."""
     km = _kiss_matcher()
-    if not (np.isfinite(voxel_size) and voxel_size > MIN_VOXEL):  # the library refuses 5 mm itself (RuntimeError)
-        raise ValueError(f"kiss-matcher: voxel_size must be > {MIN_VOXEL} (KISS-Matcher's own limit), "
-                         f"got {voxel_size!r}")
+    # the library refuses 5 mm itself (RuntimeError): our error names the option first
+    Bounds(float, MIN_VOXEL, open_low=True).check("kiss-matcher: voxel_size (KISS-Matcher's own limit)", voxel_size)
     return km.KISSMatcher(km.KISSMatcherConfig(float(voxel_size)))
 
 

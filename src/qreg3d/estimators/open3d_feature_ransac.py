@@ -26,8 +26,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..checks import POSITIVE, Checked, at_least
 from .base import Estimate, Problem, RawScanResult, raw_scan_points
-from .open3d_ransac import EDGE_LENGTH_RATIO, open3d_ransac_estimate
+from .open3d_ransac import EDGE_LENGTH_RATIO, Open3DRANSACOptions, open3d_ransac_estimate
 
 # The tutorial's multiples of the voxel: normal radius, FPFH radius, RANSAC distance threshold.
 NORMAL_RADIUS_VOXELS, FEATURE_RADIUS_VOXELS, THRESHOLD_VOXELS = 2.0, 5.0, 1.5
@@ -35,7 +36,7 @@ NORMAL_MAX_NN, FEATURE_MAX_NN = 30, 100  # the tutorial's KDTreeSearchParamHybri
 
 
 @dataclass
-class Open3DFeatureRANSACOptions:
+class Open3DFeatureRANSACOptions(Checked):
     """Options of ``open3d-feature-ransac`` (defaults: the tutorial's).
 
     Attributes:
@@ -50,6 +51,8 @@ class Open3DFeatureRANSACOptions:
     confidence: float = 0.999
     mutual_filter: bool = True
     seed: int = 0
+
+    CHECKS = Open3DRANSACOptions.CHECKS
 
 
 Open3DFeatureRANSACResult = RawScanResult  # register_clouds' result type, shared with kiss-matcher
@@ -85,21 +88,15 @@ def open3d_feature_ransac(source, target, voxel_size: float,
     the voxel, the threshold, ``mutual_filter``.
     """
     options = options or Open3DFeatureRANSACOptions()
-    if not (isinstance(voxel_size, (int, float)) and np.isfinite(voxel_size) and voxel_size > 0):
-        raise ValueError(f"voxel_size must be a positive number, got {voxel_size!r}")
-    if int(options.iterations) < 1:
-        raise ValueError(f"iterations must be >= 1, got {options.iterations}")
-    if not 0 < float(options.confidence) < 1:
-        raise ValueError(f"confidence must be in (0, 1), got {options.confidence}")
+    POSITIVE.check("voxel_size", voxel_size)
     source, target = raw_scan_points(source, "source"), raw_scan_points(target, "target")
     o3d = _open3d()
     reg = o3d.pipelines.registration
     start = time.perf_counter()
     (src, f_src), (tgt, f_tgt) = _preprocess(o3d, source, voxel_size), _preprocess(o3d, target, voxel_size)
     for cloud, side in ((src, "source"), (tgt, "target")):
-        if len(cloud.points) < 3:
-            raise ValueError(f"{side}: {len(cloud.points)} point(s) after {voxel_size:g} voxel downsampling; "
-                             "open3d-feature-ransac needs at least 3 (voxel size too large?)")
+        at_least(side, len(cloud.points), 3, f"point(s) after {voxel_size:g} voxel downsampling for "
+                 "open3d-feature-ransac (voxel size too large?)")
     t_features = time.perf_counter() - start
     threshold = THRESHOLD_VOXELS * float(voxel_size)
     o3d.utility.random.seed(int(options.seed))

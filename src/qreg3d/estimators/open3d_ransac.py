@@ -16,13 +16,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..checks import POSITIVE_INT, Bounds, Checked
 from .base import Estimate, Problem, options_with_defaults
 
 EDGE_LENGTH_RATIO = 0.9  # the tutorial's CorrespondenceCheckerBasedOnEdgeLength(0.9)
 
 
 @dataclass
-class Open3DRANSACOptions:
+class Open3DRANSACOptions(Checked):
     """Options of ``open3d-ransac`` / ``open3d-ransac-1k`` / ``open3d-ransac-50k``.
 
     Attributes:
@@ -34,6 +35,8 @@ class Open3DRANSACOptions:
 
     iterations: int = 50_000
     confidence: float = 0.999
+
+    CHECKS = {"iterations": POSITIVE_INT, "confidence": Bounds(float, 0, open_low=True, high=1, open_high=True)}
 
 
 def open3d_ransac_pose(p: np.ndarray, q: np.ndarray, threshold: float, iterations: int, confidence: float,
@@ -48,10 +51,6 @@ def open3d_ransac_pose(p: np.ndarray, q: np.ndarray, threshold: float, iteration
     except (ImportError, OSError) as e:
         raise ImportError(f"{name} needs Open3D: pip install 'qreg3d[open3d]' (open3d-cpu; on Linux "
                           f"it needs the system library libusb-1.0-0) [{e}]") from e
-    if int(iterations) < 1:
-        raise ValueError(f"iterations must be >= 1, got {iterations}")
-    if not 0 < float(confidence) < 1:
-        raise ValueError(f"confidence must be in (0, 1), got {confidence}")
     reg = o3d.pipelines.registration
     cloud = lambda x: o3d.geometry.PointCloud(o3d.utility.Vector3dVector(x))  # noqa: E731
     corres = o3d.utility.Vector2iVector(np.repeat(np.arange(len(p), dtype=np.int32)[:, None], 2, 1))

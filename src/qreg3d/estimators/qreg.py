@@ -3,11 +3,13 @@ with (``qreg``, the paper's QL) or without (``q``) the local optimisation of sec
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ..checks import NON_NEGATIVE_INT, Bounds
 from ..core import kernels
 from ..core.confidence import support_and_runner_up
 from ..core.hypotheses import (PAIR_SIGNS, PROPER_SIGNS, consistent_spectra, distinct_spectrum, hypotheses_from_frames,
@@ -26,6 +28,10 @@ FRAME_KINDS = {  # patches (K, k, 3), centres (K, 3) -> Frames
 # Motion-prior tolerance per frame kind; calibrated for the trace-normalised quadric spectrum only
 # (benchmarks/frame_quality.py), so it is off for the ablation frames.
 DEFAULT_SPECTRUM_TOL = {"quadric": 1.0, "pca": np.inf, "pcd": np.inf}
+
+
+TWO_POINT_MODES = ("off", "neighbours", "anchors", "both")
+SUPPORT_MODES = ("distance", "normals", "normals-profile")
 
 
 @dataclass
@@ -85,9 +91,13 @@ class QRegOptions(LocalOptimisationOptions):
     support_gate_share: float = 0.65
     support_polish: bool = True
 
+    CHECKS = {"signs": ("enumerate", "moments"), "scoring": ("sequential", "exhaustive"),
+              "two_point": TWO_POINT_MODES, "two_point_anchors": NON_NEGATIVE_INT,
+              "two_point_neighbours": NON_NEGATIVE_INT, "support": SUPPORT_MODES,
+              "support_angle": Bounds(float, 0, open_low=True, high=90),
+              "two_point_below": Bounds(float, 0, high=math.inf)}
 
-TWO_POINT_MODES = ("off", "neighbours", "anchors", "both")
-SUPPORT_MODES = ("distance", "normals", "normals-profile")
+
 TWO_POINT_MIN_LENGTH = 4.0  # pair length in thresholds: d = p_j - p_i to a few degrees with ~1 cm noise
 TWO_POINT_ANGLE_TOL = 20.0  # degrees; most true near-planar matches' normals agree within it (docs/quality.md)
 TWO_POINT_QUERY = 256  # nearest matched points searched for the neighbours beyond the minimum length
@@ -152,7 +162,6 @@ class QReg:
             self.Options = options_with_defaults(QRegOptions, two_point="off")
 
     def estimate(self, problem: Problem, options: QRegOptions) -> Estimate:
-        _check_options(options)
         timings = {}
         warmup = kernels.warmup()  # the first call in a process: numba's import and compile / cache load
         if warmup:
@@ -192,28 +201,6 @@ class QReg:
                                                        problem.threshold, search.weights)
         diagnostics.update(runner_up_support=runner_up, support=support)
         return Estimate(best_R, best_t, len(R), timings, diagnostics, support=support, runner_up=runner_up)
-
-
-def _check_options(options: QRegOptions) -> None:
-    """ValueError naming the first option of qreg / q outside its range."""
-    if options.signs not in ("enumerate", "moments"):
-        raise ValueError(f"signs must be 'enumerate' or 'moments', got {options.signs!r}")
-    if options.scoring not in ("sequential", "exhaustive"):
-        raise ValueError(f"scoring must be 'sequential' or 'exhaustive', got {options.scoring!r}")
-    if options.two_point not in TWO_POINT_MODES:
-        raise ValueError(f"two_point must be one of {', '.join(TWO_POINT_MODES)}, got {options.two_point!r}")
-    for name in ("two_point_anchors", "two_point_neighbours"):
-        value = getattr(options, name)
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
-            raise ValueError(f"{name} must be an integer >= 0, got {value!r}")
-    if options.support not in SUPPORT_MODES:
-        raise ValueError(f"support must be one of {', '.join(SUPPORT_MODES)}, got {options.support!r}")
-    angle = options.support_angle
-    if isinstance(angle, bool) or not isinstance(angle, (int, float, np.number)) or not 0 < angle <= 90:
-        raise ValueError(f"support_angle must be a number of degrees in (0, 90], got {angle!r}")
-    below = options.two_point_below
-    if isinstance(below, bool) or not isinstance(below, (int, float, np.number)) or not below >= 0:
-        raise ValueError(f"two_point_below must be a number >= 0 (inf: always), got {below!r}")
 
 
 def _one_point_hypotheses(problem: Problem, options: QRegOptions, fr: PatchFrames, frames: str):

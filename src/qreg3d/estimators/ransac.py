@@ -8,6 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..checks import POSITIVE_INT, Checked
 from ..core.confidence import support_and_runner_up
 from ..core.refine import LocalOptimisationOptions, kabsch, multi_start_local_optimisation
 from ..core.scoring import score_hypotheses, squared_residuals
@@ -16,7 +17,7 @@ from .base import Estimate, Problem, options_with_defaults, timed
 
 
 @dataclass
-class RANSACOptions:
+class RANSACOptions(Checked):
     """Options of ``ransac`` / ``ransac-1k`` / ``ransac-50k``.
 
     Attributes:
@@ -28,6 +29,8 @@ class RANSACOptions:
 
     iterations: int = 50_000
     use_scores: bool = True
+
+    CHECKS = {"iterations": POSITIVE_INT}
 
 
 def sample_hypotheses(problem: Problem, iterations: int, rng) -> tuple[np.ndarray, np.ndarray]:
@@ -53,8 +56,6 @@ def ransac_hypotheses(problem: Problem, options):
     """Sample and score RANSAC hypotheses (the first stage of ``ransac``, ``rl`` and ``icp``).
 
     Returns (R, t, Scores) or None when every triplet is degenerate, the inlier weights, and the timings so far."""
-    if options.iterations < 1:
-        raise ValueError(f"iterations must be >= 1, got {options.iterations}")
     timings, weights = {}, problem.weights(options.use_scores)
     with timed(timings, "ransac"):
         R, t = sample_hypotheses(problem, int(options.iterations), np.random.default_rng(problem.seed))

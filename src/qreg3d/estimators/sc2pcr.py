@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.distance import cdist
 
+from ..checks import NON_NEGATIVE, NON_NEGATIVE_INT, POSITIVE, POSITIVE_INT, RATIO, Bounds, Checked
 from ..core.refine import kabsch
 from ..core.scoring import score_hypotheses, squared_residuals
 from .base import Estimate, Problem, timed
@@ -38,15 +39,11 @@ from .base import Estimate, Problem, timed
 BLOCK_BYTES = 8 * 2**20  # float64 distance block per step while building C / running NMS
 
 
-def _checked_radii(o, threshold: float) -> tuple[float, float]:
-    """(compatibility threshold, NMS radius) of options ``o``, both defaulting to the inlier threshold; ValueError
-    for options outside their ranges."""
+def _radii(o, threshold: float) -> tuple[float, float]:
+    """(compatibility threshold, NMS radius) of options ``o`` (checked when built), both defaulting to the
+    inlier threshold."""
     d_thr = threshold if o.compatibility_threshold is None else float(o.compatibility_threshold)
     radius = threshold if o.nms_radius is None else float(o.nms_radius)
-    if not (d_thr > 0 and radius >= 0 and 0 < o.seed_ratio <= 1 and 3 <= o.k2 <= o.k1
-            and o.power_iterations >= 1 and o.refine_iterations >= 0):
-        raise ValueError(f"invalid sc2pcr options {o} (need d_thr > 0, nms_radius >= 0, 0 < seed_ratio <= 1, "
-                         f"3 <= k2 <= k1, power_iterations >= 1, refine_iterations >= 0)")
     return d_thr, radius
 
 
@@ -67,7 +64,7 @@ def _refine(R, t, p, q, tau: float, iterations: int):
 
 
 @dataclass
-class SC2PCROptions:
+class SC2PCROptions(Checked):
     """Options of ``sc2pcr``.
 
     Attributes:
@@ -92,6 +89,13 @@ class SC2PCROptions:
     k2: int = 20
     power_iterations: int = 10
     refine_iterations: int = 20
+
+    CHECKS = {"compatibility_threshold": POSITIVE.or_none(), "nms_radius": NON_NEGATIVE.or_none(), "seed_ratio": RATIO,
+              "k2": Bounds(int, 3), "power_iterations": POSITIVE_INT, "refine_iterations": NON_NEGATIVE_INT}
+
+    def __post_init__(self):
+        super().__post_init__()
+        Bounds(int, self.k2).check("k1 (at least k2)", self.k1)
 
 
 def _row_blocks(rows: int, width: int):
@@ -172,7 +176,7 @@ class SC2PCR:
 
     def estimate(self, problem: Problem, options: SC2PCROptions) -> Estimate:
         o = options
-        d_thr, radius = _checked_radii(o, problem.threshold)
+        d_thr, radius = _radii(o, problem.threshold)
         p, q, tau = problem.p, problem.q, problem.threshold
         K = len(p)
         k1, k2 = min(o.k1, K), min(o.k2, K)

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..checks import POSITIVE, Bounds, as_points, one_of, only_with
+from ..checks import POSITIVE, Bounds, as_points, at_least, one_of, only_with
 from ..preprocess import voxel_downsample
 from .matching import MAX_KEYPOINTS, MIN_FEATURE_POINTS, check_ratio, check_top_k, fpfh_correspondences
 
@@ -56,7 +56,7 @@ def _check_options(features, mutual, checkpoint, max_keypoints, voxel_size, orie
     only_with("ratio=", ratio is not None, features == "fpfh", "features='fpfh'")
     only_with("top_k=", top_k != 1, features == "fpfh", "features='fpfh'")
     check_ratio(ratio)
-    check_top_k(top_k, True if mutual is None else mutual)
+    check_top_k(top_k, True if mutual is None else mutual, ratio)
     auto = isinstance(max_keypoints, str) and max_keypoints == "auto"
     if not (auto or max_keypoints is None or KEYPOINT_CAP.contains(max_keypoints)):
         raise ValueError(f"max_keypoints must be 'auto', None (all) or {KEYPOINT_CAP.describe()}, "
@@ -114,9 +114,8 @@ def match_clouds(source, target, voxel_size: float, *, features: str = "fpfh", m
                                                       ratio=ratio, top_k=top_k, **cap,
                                                       orient_radius=None if orient_voxels is None
                                                       else orient_voxels * voxel_size)
-    if len(corr) < 3:
-        raise ValueError(f"only {len(corr)} feature matches between the clouds at voxel_size={voxel_size}; "
-                         "try a smaller voxel size or mutual=False")
+    at_least(f"voxel_size={voxel_size:g}", len(corr), 3, "feature matches between the clouds (try a smaller voxel "
+             "size or mutual=False)")
     return Matches(p=src[corr[:, 0]], q=tgt[corr[:, 1]], scores=scores,
                    dense_source=voxel_downsample(source, voxel_size / 2),
                    dense_target=voxel_downsample(target, voxel_size / 2), features=features)

@@ -7,7 +7,7 @@ import numpy as np
 from scipy import sparse
 from scipy.spatial import cKDTree
 
-from ..checks import POSITIVE, POSITIVE_INT, as_points, point_indices
+from ..checks import POSITIVE, POSITIVE_INT, as_points, at_least, point_indices
 from ..preprocess import median_spacing, voxel_downsample
 
 __all__ = ["feature_points", "fpfh", "keypoint_subset", "orient_normals_by_curvature"]
@@ -82,8 +82,9 @@ def fpfh(points: np.ndarray, voxel_size: float, *, normal_radius: float | None =
         pcd.normals = o3d.utility.Vector3dVector(
             orient_normals_by_curvature(np.asarray(pcd.points), np.asarray(pcd.normals), orient_radius))
     radii = np.atleast_1d(feature_radius if feature_radius is not None else 5 * voxel_size)
-    if not len(radii) or not (np.isfinite(radii).all() and (radii > 0).all()):
-        raise ValueError(f"feature_radius must be positive (one or more radii), got {feature_radius!r}")
+    at_least("feature_radius", len(radii), 1, "radii")
+    for r in radii:
+        POSITIVE.check("feature_radius", float(r))
     extra = () if indices is None else (point_indices(indices, len(points), "indices").tolist(),)
     return np.concatenate([np.asarray(o3d.pipelines.registration.compute_fpfh_feature(
         pcd, o3d.geometry.KDTreeSearchParamHybrid(radius=float(r), max_nn=100), *extra).data).T for r in radii],
@@ -97,9 +98,8 @@ def feature_points(source, target, voxel_size: float, min_points: int, what: str
     out = []
     for cloud, name in ((source, "source"), (target, "target")):
         down = voxel_downsample(as_points(cloud, name), voxel_size)
-        if len(down) < min_points:
-            raise ValueError(f"{name}: {len(down)} point(s) after {voxel_size:g} voxel downsampling; {what} needs "
-                             f"at least {min_points} (empty cloud, or voxel size too large)")
+        at_least(name, len(down), min_points, f"point(s) after {voxel_size:g} voxel downsampling for {what} "
+                 "(empty cloud, or voxel size too large)")
         # Centroids of a sensible grid lie ~0.6-1 voxel apart; far more means the grid merged nothing.
         spacing = median_spacing(down)
         if voxel_size < spacing / 4:

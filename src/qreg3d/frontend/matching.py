@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..checks import POSITIVE_INT, RATIO
+from ..checks import POSITIVE_INT, RATIO, only_with
 from .descriptors import feature_points, fpfh, keypoint_subset
 from .knn import nearest_neighbours
 
@@ -26,12 +26,13 @@ def check_ratio(ratio):
     RATIO.check("ratio", ratio, optional=True)
 
 
-def check_top_k(top_k, mutual):
-    """Matches per point: an integer >= 1, and 1 with mutual matching."""
+def check_top_k(top_k, mutual, ratio=None):
+    """Matches per point: an integer >= 1, and 1 with mutual matching or a ratio test."""
     POSITIVE_INT.check("top_k", top_k)
-    if top_k > 1 and mutual:
-        raise ValueError("top_k > 1 keeps several matches per point, which mutual matching rules out; "
-                         "pass mutual=False")
+    only_with("top_k > 1", top_k > 1, not mutual, "one-way matching (mutual matching keeps one match per point): "
+              "pass mutual=False")
+    only_with("top_k > 1", top_k > 1, ratio is None, "matching without a ratio test (the ratio test keeps one "
+              "match: the two do not combine)")
 
 
 def match_features(fa: np.ndarray, fb: np.ndarray, *, mutual: bool = True, ratio: float | None = None,
@@ -47,15 +48,12 @@ def match_features(fa: np.ndarray, fb: np.ndarray, *, mutual: bool = True, ratio
         ``1 / (1 + d / median d)`` of the feature distance d of the kept pairs).
     """
     check_ratio(ratio)
-    check_top_k(top_k, mutual)
+    check_top_k(top_k, mutual, ratio)
     fa, fb = np.asarray(fa), np.asarray(fb)
-    if fa.ndim != 2 or fb.ndim != 2 or fa.shape[1] != fb.shape[1]:
-        raise ValueError(f"descriptors must be (N, D) and (M, D) with the same D, got {fa.shape} and {fb.shape}")
-    if not len(fb):
-        raise ValueError("no descriptors to match against (fb is empty)")
+    if fa.ndim != 2 or fb.ndim != 2 or fa.shape[1] != fb.shape[1] or not len(fb):
+        raise ValueError(f"descriptors must be (N, D) and (M, D), M >= 1, with the same D, got {fa.shape} and "
+                         f"{fb.shape}")
     if top_k > 1:
-        if ratio is not None:
-            raise ValueError("top_k > 1 and a ratio test do not combine (the ratio test keeps one match)")
         k = min(int(top_k), len(fb))
         d, j = cKDTree(np.asarray(fb, dtype=np.float64)).query(np.asarray(fa, dtype=np.float64), k=k, workers=-1)
         d, j = d.reshape(len(fa), k).ravel(), j.reshape(len(fa), k).ravel()
