@@ -91,7 +91,7 @@ def test_orientation_never_lists_the_pairs_of_a_dense_cloud(monkeypatch):
     np.testing.assert_array_equal(got, _brute_orientation(points, normals, 10.0, 64))
 
 
-@pytest.mark.parametrize("fa, fb, match", [(np.ones((5, 33)), np.ones((0, 33)), "fb is empty"),
+@pytest.mark.parametrize("fa, fb, match", [(np.ones((5, 33)), np.ones((0, 33)), r"M >= 1, .* got \(5, 33\) and \(0, 33\)"),
                                            (np.ones((5, 33)), np.ones((5, 32)), r"\(5, 33\) and \(5, 32\)"),
                                            (np.ones(33), np.ones((5, 33)), "must be")])
 def test_match_features_names_bad_descriptors(fa, fb, match):
