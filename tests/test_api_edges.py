@@ -152,7 +152,7 @@ def test_match_clouds_is_the_front_end_of_register_clouds():
     assert direct.diagnostics["num_matches"] == len(m) and set(direct.timings) >= {"features", "total"}
     with pytest.raises(ValueError, match="unknown features 'shot'"):
         qreg3d.frontend.match_clouds(src, tgt, 0.05, features="shot")
-    with pytest.raises(ValueError, match="checkpoint= is for features='learned'"):
+    with pytest.raises(ValueError, match="checkpoint: only with features='learned'"):
         qreg3d.frontend.match_clouds(src, tgt, 0.05, checkpoint="x.pt")
     for bad in (0, -1.0, float("nan"), "3"):
         with pytest.raises(ValueError, match="orient_voxels must be a number > 0 or None"):
@@ -176,7 +176,7 @@ def test_match_features_ratio_test_keeps_only_distinct_nearest_neighbours():
     for bad in (0, 1.5, -0.1, "0.9", True):
         with pytest.raises(ValueError, match=r"ratio must be a number in \(0, 1\] or None"):
             qreg3d.frontend.match_features(fa, fb, ratio=bad)
-    with pytest.raises(ValueError, match="ratio= is for features='fpfh'"):
+    with pytest.raises(ValueError, match="ratio: only with features='fpfh'"):
         qreg3d.frontend.match_clouds(fa, fb, 0.05, features="learned", ratio=0.9)
 
 
@@ -196,5 +196,5 @@ def test_match_features_top_k_keeps_the_k_nearest_of_each_point():
     for bad in (0, 1.5, "2", True):
         with pytest.raises(ValueError, match="top_k must be an integer >= 1"):
             match(fa, fb, mutual=False, top_k=bad)
-    with pytest.raises(ValueError, match="top_k= is for features='fpfh'"):
+    with pytest.raises(ValueError, match="top_k: only with features='fpfh'"):
         qreg3d.frontend.match_clouds(fa, fb, 0.05, features="learned", top_k=2)

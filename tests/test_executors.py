@@ -92,7 +92,7 @@ def test_dead_worker_and_failed_task_are_rerun(tmp_path, reference, monkeypatch)
 
 
 def test_bad_executor_options():
-    with pytest.raises(ValueError, match="executor 'spark': expected one of local, dask"):
+    with pytest.raises(ValueError, match="unknown executor 'spark'; available: local, dask"):
         check_executor("spark", None)
     with pytest.raises(ValueError, match="only with executor 'dask'"):
         check_executor("local", "tcp://127.0.0.1:8786")

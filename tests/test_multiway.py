@@ -109,7 +109,7 @@ def test_a_scan_that_overlaps_nothing_is_unregistered(room):
 
 def test_bad_input_is_named(room):
     clouds = room[0]
-    with pytest.raises(ValueError, match="at least 2 clouds"):
+    with pytest.raises(ValueError, match=r"register_many: 1 cloud\(s\), too few \(at least 2\)"):
         register_many(clouds[:1], VOXEL)
     with pytest.raises(ValueError, match=r"clouds\[1\]: .* too few"):
         register_many([clouds[0], clouds[1][:50]], VOXEL)

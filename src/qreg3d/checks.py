@@ -123,9 +123,9 @@ class Checked:
 
 
 def only_with(option: str, given: bool, allowed: bool, context: str) -> None:
-    """ValueError ``"<option> is for <context>"`` when an option is given where it has no effect."""
+    """ValueError ``"<option>: only with <context>"`` when an option is given where it has no effect."""
     if given and not allowed:
-        raise ValueError(f"{option} is for {context}")
+        raise ValueError(f"{option}: only with {context}")
 
 
 def real_number(x, name: str) -> float:

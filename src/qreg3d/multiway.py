@@ -15,7 +15,7 @@ from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 from .api import register_clouds
-from .checks import POSITIVE, as_points
+from .checks import POSITIVE, Bounds, as_points, at_least, one_of, transform
 from .geometry import rotation_angle_deg, transform_points
 from .icp import icp, point_normals
 from .preprocess import voxel_downsample
@@ -96,32 +96,25 @@ def candidate_pairs(n: int, pairs="all") -> list[tuple[int, int]]:
     second neighbours: each triangle (i, i+1, i+2) is a cycle to check; :func:`register_many` then adds
     :func:`loop_candidates`), or a list of index pairs."""
     if isinstance(pairs, str):
-        if pairs == "all":
+        if one_of("pairs (or a list of (i, j))", pairs, ("all", "sequential")) == "all":
             return list(itertools.combinations(range(n), 2))
-        if pairs == "sequential":
-            return sorted((i, j) for i in range(n) for j in (i + 1, i + 2) if j < n)
-        raise ValueError(f"pairs must be 'all', 'sequential' or a list of (i, j), got {pairs!r}")
-    out = set()
+        return sorted((i, j) for i in range(n) for j in (i + 1, i + 2) if j < n)
+    out, index = set(), Bounds(int, 0, high=n - 1)
     for p in pairs:
-        if len(p) != 2 or not all(isinstance(x, (int, np.integer)) for x in p):
-            raise ValueError(f"pairs: expected (i, j) index pairs, got {p!r}")
-        i, j = sorted(int(x) for x in p)
-        if i == j or i < 0 or j >= n:
-            raise ValueError(f"pairs: ({p[0]}, {p[1]}) is not a pair of distinct indices in [0, {n - 1}]")
-        out.add((i, j))
+        if len(p) != 2 or not all(index.contains(x) for x in p) or p[0] == p[1]:
+            raise ValueError(f"pairs: {p!r} is not a pair (i, j) of distinct indices in [0, {n - 1}]")
+        out.add(tuple(sorted(int(x) for x in p)))
     return sorted(out)
 
 
 def _check_clouds(clouds, voxel_size) -> list[np.ndarray]:
     POSITIVE.check("voxel_size", voxel_size)
     clouds = [as_points(c, f"clouds[{i}]") for i, c in enumerate(clouds)]
-    if len(clouds) < 2:
-        raise ValueError(f"register_many needs at least 2 clouds, got {len(clouds)}")
+    at_least("register_many", len(clouds), 2, "cloud(s)")
     for i, c in enumerate(clouds):
-        n = len(voxel_downsample(c, voxel_size / 2))
-        if n < MIN_POINTS:
-            raise ValueError(f"clouds[{i}]: {n} points at voxel {voxel_size / 2:g} (from {len(c)}), too few for "
-                             f"features and surfaces (at least {MIN_POINTS}); use a smaller voxel_size")
+        at_least(f"clouds[{i}]", len(voxel_downsample(c, voxel_size / 2)), MIN_POINTS,
+                 f"points at voxel {voxel_size / 2:g} (from {len(c)}) for features and surfaces (use a smaller "
+                 "voxel_size)")
     for a, b in itertools.combinations(range(len(clouds)), 2):
         if clouds[a].shape == clouds[b].shape and np.array_equal(clouds[a], clouds[b]):
             raise ValueError(f"clouds[{a}] and clouds[{b}] are the same cloud (duplicate input)")
@@ -320,8 +313,7 @@ def register_many(clouds,
     start = time.perf_counter()
     clouds = _check_clouds(list(clouds), voxel_size)
     n = len(clouds)
-    if isinstance(reference, bool) or not isinstance(reference, (int, np.integer)) or not 0 <= reference < n:
-        raise ValueError(f"reference must be an index in [0, {n - 1}], got {reference!r}")
+    Bounds(int, 0, high=n - 1).check("reference (a cloud index)", reference)
     fine = [voxel_downsample(c, voxel_size / 4) for c in clouds]
     normals = [point_normals(f) for f in fine]
     def task(i, j):
@@ -373,13 +365,10 @@ def read_poses(path) -> list[tuple[str, np.ndarray | None]]:
             k += 1
             continue
         try:
-            T = np.array([[float(v) for v in rows[k + r][1].split()] for r in range(1, 5)])
+            T = [[float(v) for v in rows[k + r][1].split()] for r in range(1, 5)]
         except (ValueError, IndexError):
             raise ValueError(f"{path}: line {n}: scan {index} needs 4 rows of 4 numbers after it") from None
-        if T.shape != (4, 4) or not np.isfinite(T).all():
-            raise ValueError(f"{path}: line {n}: scan {index}'s pose is not a finite 4x4 matrix")
-        out.append((name, T))
+        out.append((name, transform(T, f"{path}: line {n}: scan {index}'s pose")))
         k += 5
-    if not out:
-        raise ValueError(f"{path}: no scan in the poses file")
+    at_least(str(path), len(out), 1, "scan(s) in the poses file")
     return out

@@ -19,7 +19,7 @@ import time
 
 import numpy as np
 
-from .checks import Bounds, as_points, correspondence_points
+from .checks import Bounds, as_points, correspondence_points, transform
 from .geometry import transform_points
 from .preprocess import median_spacing
 from .core.scoring import squared_residuals
@@ -195,9 +195,7 @@ def _pose_and_info(result, source, target, p, q, inlier_threshold):
     """(T (4, 4), inlier indices, the panel's dict) of a RegistrationResult, or of a bare matrix whose inliers are
     counted under it with ``inlier_threshold`` (default: the rule of :func:`qreg3d.register`)."""
     if isinstance(result, np.ndarray) or isinstance(result, (list, tuple)):
-        T = np.asarray(result, dtype=np.float64)
-        if T.shape != (4, 4):
-            raise ValueError(f"result: expected a RegistrationResult or a (4, 4) matrix, got shape {T.shape}")
+        T = transform(result, "result (a RegistrationResult or a (4, 4) matrix)")
         if inlier_threshold is None:
             from .api import default_threshold
 

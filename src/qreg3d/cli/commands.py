@@ -13,6 +13,7 @@ from pathlib import Path
 from .. import api
 from ..estimators import check_method, describe, methods, required_options
 from ..lab.bench import HARNESS_OPTIONS
+from ..checks import only_with
 from ..frontend.clouds import KEYPOINT_CAP
 
 
@@ -143,10 +144,9 @@ def _check_register(args) -> None:
     if args.correspondences is None and args.voxel_size is None:
         raise ValueError("give --correspondences FILE ((K, 2) indices or (K, 6) coordinates), or --voxel-size "
                          "to compute FPFH matches")
-    if args.scores is not None and args.correspondences is None:
-        raise ValueError("--scores: only with --correspondences/-c (the scores of the matches in that file)")
-    if args.checkpoint is not None and args.features != "learned":
-        raise ValueError("--checkpoint: only with --features learned")
+    only_with("--scores", args.scores is not None, args.correspondences is not None,
+              "--correspondences/-c (the scores of the matches in that file)")
+    only_with("--checkpoint", args.checkpoint is not None, args.features == "learned", "--features learned")
     if args.output is not None and args.json is not None and Path(args.output).resolve() == Path(args.json).resolve():
         raise ValueError(f"--output and --json both name {args.output}")
 
@@ -193,13 +193,11 @@ def _bench(args) -> int:
     given = {f.name: getattr(args, f.name) for f in dataclasses.fields(BenchConfig)  # None: the field's default
              if getattr(args, f.name, None) is not None or f.default is dataclasses.MISSING}
     chosen = args.correspondences or BenchConfig.correspondences
-    # options of one correspondence mode, given with another: an error
-    wrong = [f for f in dataclasses.fields(BenchConfig) if f.name in given and not used_with(f, chosen)]
-    if wrong:
-        only = wrong[0].metadata["only_with"]
+    for f in dataclasses.fields(BenchConfig):  # options of one correspondence mode, given with another: an error
+        only = f.metadata["only_with"] or ()
         modes = " or ".join((only,) if isinstance(only, str) else only)
-        raise ValueError(f"{', '.join(_flag(f) for f in wrong)}: only with --correspondences {modes} (would be "
-                         f"ignored with --correspondences {chosen})")
+        only_with(_flag(f), f.name in given, used_with(f, chosen),
+                  f"--correspondences {modes} (would be ignored with --correspondences {chosen})")
     cfg = BenchConfig(**given)
     if args.view is not None:  # one pair in the browser instead of the benchmark
         from ..lab.bench import view_pair

@@ -28,9 +28,6 @@ def _edge_map(args):
 
     def run(fn, tasks):
         if args.executor == "dask":
-            from ..lab import executors
-
-            executors.check_executor(args.executor, args.scheduler, args.workers)
             from distributed import Client, LocalCluster
 
             from contextlib import nullcontext
@@ -59,8 +56,9 @@ def _register_many(args) -> int:
     from ..data.io import read_points, write_points
     from ..multiway import register_many, write_poses
 
-    if args.scheduler is not None and args.executor != "dask":
-        raise ValueError("--scheduler: only with --executor dask")
+    from ..lab.executors import check_executor
+
+    check_executor(args.executor, args.scheduler, args.workers)  # before any work
     clouds = [read_points(p) for p in args.scans]
     res = register_many(clouds, args.voxel_size, pairs=args.pairs, reference=args.reference,
                         map_fn=_edge_map(args))

@@ -52,9 +52,9 @@ def _check_options(features, mutual, checkpoint, max_keypoints, voxel_size, orie
     """ValueError naming the first option of :func:`match_clouds` that is out of range or does not fit
     ``features``; returns the keypoint-cap keyword for the front end ({} for "auto")."""
     one_of("features", features, FEATURES)
-    only_with("checkpoint=", checkpoint is not None, features == "learned", "features='learned'")
-    only_with("ratio=", ratio is not None, features == "fpfh", "features='fpfh'")
-    only_with("top_k=", top_k != 1, features == "fpfh", "features='fpfh'")
+    only_with("checkpoint", checkpoint is not None, features == "learned", "features='learned'")
+    only_with("ratio", ratio is not None, features == "fpfh", "features='fpfh'")
+    only_with("top_k", top_k != 1, features == "fpfh", "features='fpfh'")
     check_ratio(ratio)
     check_top_k(top_k, True if mutual is None else mutual, ratio)
     auto = isinstance(max_keypoints, str) and max_keypoints == "auto"

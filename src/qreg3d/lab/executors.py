@@ -26,6 +26,8 @@ import uuid
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path, PurePosixPath
 
+from ..checks import one_of, only_with
+
 EXECUTORS = ("local", "dask")
 SCHEDULER_PROTOCOLS = ("tcp://", "tls://", "ws://", "wss://", "ucx://", "inproc://")
 RETRIES = 2  # reruns of a task that raised (a worker that dies is handled by the scheduler's allowed-failures)
@@ -35,11 +37,10 @@ IN_FLIGHT, MIN_IN_FLIGHT = 4, 8  # tasks queued per worker thread (at least 8): 
 def check_executor(executor: str, scheduler: str | None, workers: int = 1) -> None:
     """ValueError naming the problem with ``--executor`` / ``--scheduler`` / ``--workers`` (before any work);
     ImportError with the install line where ``executor="dask"`` and dask.distributed is missing."""
-    if executor not in EXECUTORS:
-        raise ValueError(f"executor {executor!r}: expected one of {', '.join(EXECUTORS)}")
+    one_of("executor", executor, EXECUTORS)
+    only_with(f"scheduler {scheduler!r}", scheduler is not None, executor == "dask",
+              "executor 'dask' (--executor dask)")
     if scheduler is not None:
-        if executor != "dask":
-            raise ValueError(f"scheduler {scheduler!r}: only with executor 'dask' (--executor dask)")
         if not scheduler.startswith(SCHEDULER_PROTOCOLS):
             raise ValueError(f"scheduler {scheduler!r}: expected an address such as tcp://host:8786")
         if workers != 1:
