@@ -402,7 +402,7 @@ def test_pcd_binary_with_more_points_than_declared(tmp_path):
     ({"src": ["a"]}, "malformed metadata entry 0"),
     ([{"scene_name": "s"}], "malformed metadata entry 0"),
     ([{"scene_name": ["s"] * 3, "frag_id0": 0, "frag_id1": 1, "pcd0": "a", "pcd1": "b", "rotation": np.eye(3),
-       "translation": np.zeros(3)}], "expected a string"),
+       "translation": np.zeros(3)}], r"scene_name must be a string, got list \['s', 's', 's'\]"),
     ([dict(META_3DMATCH[0], frag_id0=float("inf"))], "OverflowError"),
 ])
 def test_malformed_metadata_entries_are_named(tmp_path, meta, match):

@@ -13,7 +13,8 @@ import numpy as np
 
 __all__ = ["Bounds", "Checked", "NEIGHBOURS", "NON_NEGATIVE", "NON_NEGATIVE_INT", "NUM_CORRESPONDENCES", "POSITIVE",
            "POSITIVE_INT", "RATIO", "as_points", "at_least", "check_fields", "check_scores", "check_threshold",
-           "correspondence_points", "integer", "one_of", "only_with", "point_indices", "real_number", "transform"]
+           "correspondence_points", "integer", "one_of", "only_with", "point_indices", "real_number", "string",
+           "transform"]
 
 
 class Bounds:
@@ -140,6 +141,13 @@ def integer(x, name: str) -> int:
     if isinstance(x, (bool, np.bool_)) or not isinstance(x, (int, np.integer)):
         raise TypeError(f"{name} must be an integer, got {type(x).__name__} {x!r}")
     return int(x)
+
+
+def string(x, name: str) -> str:
+    """``x`` if it is a str, else TypeError naming ``name`` (e.g. a path field of untrusted metadata)."""
+    if not isinstance(x, str):
+        raise TypeError(f"{name} must be a string, got {type(x).__name__} {x!r}")
+    return x
 
 
 def as_points(x, name: str) -> np.ndarray:

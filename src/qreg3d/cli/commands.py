@@ -138,9 +138,9 @@ def _check_register(args) -> None:
     from_clouds = [o for o, v in (("--voxel-size", args.voxel_size), ("--features", args.features),
                                   ("--checkpoint", args.checkpoint)) if v is not None]
     from_clouds += ["--max-keypoints"] if args.max_keypoints != "auto" else []
-    if args.correspondences is not None and from_clouds:
-        raise ValueError(f"{', '.join(from_clouds)}: not with --correspondences/-c; matches come either from a "
-                         "file (-c) or from the clouds (--voxel-size [--features] [--checkpoint]), not both")
+    only_with(", ".join(from_clouds), bool(from_clouds), args.correspondences is None,
+              "matches from the clouds (--voxel-size [--features] [--checkpoint]), not with --correspondences/-c "
+              "(matches from a file)")
     if args.correspondences is None and args.voxel_size is None:
         raise ValueError("give --correspondences FILE ((K, 2) indices or (K, 6) coordinates), or --voxel-size "
                          "to compute FPFH matches")
@@ -287,13 +287,14 @@ def _view(args) -> int:
 
     _viser()  # a missing extra or a bad address fails before any work
     check_address(args.host, args.port, args.allow_remote)
+    only_with("SOURCE/TARGET", args.source is not None or args.target is not None, args.poses is None,
+              "no --poses (the scans come from the poses file)")
     if args.poses is not None:
         return _view_scans(args)
     if args.source is None or args.target is None:
         raise ValueError("give SOURCE and TARGET, or --poses POSES (a register-many poses file)")
-    if args.correspondences is not None and args.voxel_size is not None:
-        raise ValueError("--correspondences/-c and --voxel-size: give one (matches from a file, or FPFH matches "
-                         "computed from the clouds)")
+    only_with("--voxel-size", args.voxel_size is not None, args.correspondences is None,
+              "FPFH matches computed from the clouds, not with --correspondences/-c (matches from a file): give one")
     source, target = read_points(args.source), read_points(args.target)
     corr = None if args.correspondences is None else read_correspondences(args.correspondences)
     pose = None if args.transformation is None else read_transform(args.transformation)
@@ -322,8 +323,6 @@ def _view_scans(args) -> int:
     from ..multiway import read_poses
     from ..viewer import serve_scans
 
-    if args.source is not None or args.target is not None:
-        raise ValueError("--poses: the scans come from the poses file; give no SOURCE/TARGET")
     scans = read_poses(args.poses)
     serve_scans([read_points(p) for p, _ in scans], [T for _, T in scans], [p for p, _ in scans],
                 host=args.host, port=args.port, block=True)

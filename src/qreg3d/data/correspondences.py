@@ -4,6 +4,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ..checks import NON_NEGATIVE_INT, Bounds, at_least
 from ..geometry import transform_points
 
 __all__ = ["correspondences_from_ground_truth"]
@@ -21,8 +22,8 @@ def correspondences_from_ground_truth(source, target, transformation, num, inlie
     distance exceeds 3 * match_radius. Rows are shuffled deterministically by seed.
     """
     source, target = np.asarray(source, dtype=np.float64), np.asarray(target, dtype=np.float64)
-    if not 0.0 <= inlier_ratio <= 1.0 or num < 0:
-        raise ValueError("need num >= 0 and 0 <= inlier_ratio <= 1")
+    NON_NEGATIVE_INT.check("num", num)
+    Bounds(float, 0, high=1).check("inlier_ratio", inlier_ratio)
     rng = np.random.default_rng(seed)
     tree = cKDTree(target)
     if match_radius is None:
@@ -31,10 +32,8 @@ def correspondences_from_ground_truth(source, target, transformation, num, inlie
     dist, nn = tree.query(moved, workers=-1)
     n_true = int(round(num * inlier_ratio))
     cand = np.flatnonzero(dist <= match_radius)
-    if len(cand) < n_true:
-        raise ValueError(f"only {len(cand)} source points have a target point within "
-                         f"match_radius={match_radius:.4g} under the ground truth, "
-                         f"but {n_true} true matches were requested")
+    at_least(f"match_radius={match_radius:.4g}", len(cand), n_true, "source points with a target point within it "
+             "under the ground truth, the true matches requested")
     src_in = rng.choice(cand, size=n_true, replace=False)
     inliers = np.stack([src_in, nn[src_in]], axis=1)
     # Outliers: random pairs, keeping (in draw order) only those far apart under the GT.

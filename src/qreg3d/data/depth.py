@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..checks import POSITIVE, Bounds
 from ..geometry import overlap_fraction, relative_pose, transform_points
 from ..preprocess import voxel_downsample
 from .pairs import BenchPair
@@ -138,8 +139,8 @@ def scan_pair(kind="room", *, overlap=0.5, seed=0, noise=0.005, resolution=(240,
     density_ratio: target rays per axis scale by sqrt(density_ratio) and its voxel size by
         1 / sqrt(density_ratio), so its point density is about density_ratio times the source's.
     """
-    if not 0.0 < overlap < 1.0 or density_ratio <= 0:
-        raise ValueError("overlap must be in (0, 1) and density_ratio > 0")
+    Bounds(float, 0, open_low=True, high=1, open_high=True).check("overlap", overlap)
+    POSITIVE.check("density_ratio", density_ratio)
     scene, cfg = make_scene(kind, seed), SENSORS[kind]
     rng = np.random.default_rng([seed, 1])
     pose = _view_family(kind, scene, rng)

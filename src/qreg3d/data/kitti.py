@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..checks import one_of
+from ..checks import one_of, string
 from .files import (first_dir, first_file, layout_loader, load_cloud, read_metadata, resolve_voxel,
                     warn_skipped)
 from .io import PointCloudIOError, read_text, small_array
@@ -214,11 +214,9 @@ def read_kitti_metadata(path) -> list[dict]:
         if not isinstance(meta, (list, tuple)):
             raise TypeError(f"expected a list of dicts, got {type(meta).__name__}")
         for r in meta:
-            if not (isinstance(r["pcd0"], str) and isinstance(r["pcd1"], str)):
-                raise TypeError("pcd0 / pcd1 must be strings")
             T = small_array(r["transform"], (4, 4))
             rows.append({"seq_id": int(r["seq_id"]), "frame0": int(r["frame0"]), "frame1": int(r["frame1"]),
-                         "pcd0": r["pcd0"], "pcd1": r["pcd1"], "transform": T})
+                         "pcd0": string(r["pcd0"], "pcd0"), "pcd1": string(r["pcd1"], "pcd1"), "transform": T})
 
     return read_metadata(Path(path), parse)
 

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..checks import one_of
 from ..geometry import rotation_zyx
 
 __all__ = ["Primitive", "Scene", "SCENE_KINDS", "make_scene", "street_scene"]
@@ -156,8 +157,7 @@ def _objects_scene(rng):
 def make_scene(kind: str, seed: int) -> Scene:
     """Random analytic scene. kind "room": a 4-6 m room with furniture; "objects": curved objects
     on a 1.8 x 1.2 m table top. Returns a list of Primitive (world frame, z up, metres)."""
-    if kind not in SCENE_KINDS:
-        raise ValueError(f"unknown scene kind {kind!r}; expected one of {sorted(SCENE_KINDS)}")
+    one_of("scene kind", kind, sorted(SCENE_KINDS))
     rng = np.random.default_rng(seed)
     return _room_scene(rng) if kind == "room" else _objects_scene(rng)
 

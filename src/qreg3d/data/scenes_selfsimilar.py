@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..checks import one_of
 from ..geometry import rotate_translate, rotation_zyx
 from .pairs import BenchPair
 
@@ -43,6 +44,7 @@ def _cylinder(rng, n, centre, axis_len, radius):
 
 def scene_points(kind: str, rng, length: float, density: float = 40.0, pole_spacing: float = 8.0) -> np.ndarray:
     """(N, 3) points on the surfaces of a ``kind`` scene (x from 0 to ``length``), ~``density`` points per m^2."""
+    one_of("kind", kind, SELF_SIMILAR_KINDS)
     L, w, h = length, 3.0, 2.5
     parts = []
 
@@ -70,11 +72,9 @@ def scene_points(kind: str, rng, length: float, density: float = 40.0, pole_spac
         parts.append(_cylinder(rng, int(density * 2 * np.pi * 2.5 * L), (0, 0, 0), L, 2.5))
     elif kind == "plane":
         rect((0, 0, 0), (L, 0, 0), (0, L / 2, 0))
-    elif kind == "walls":
+    else:  # "walls"
         rect((0, 0, 0), (L, 0, 0), (0, 0, h))
         rect((0, w, 0), (L, 0, 0), (0, 0, h))
-    else:
-        raise ValueError(f"kind must be one of {', '.join(SELF_SIMILAR_KINDS)}, got {kind!r}")
     return np.concatenate(parts)
 
 

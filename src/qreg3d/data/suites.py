@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..checks import NON_NEGATIVE_INT
+from ..checks import NON_NEGATIVE_INT, one_of
 from ..preprocess import voxel_downsample
 from .depth import scan_pair
 from .files import resolve_voxel
@@ -43,10 +43,7 @@ SUITES = {  # depth-camera suites: scene kind, requested overlap range, accepted
 
 def _check(seed, limit):
     NON_NEGATIVE_INT.check("seed", seed)
-    limit = DEFAULT_LIMIT if limit is None else int(limit)
-    if limit < 0:
-        raise ValueError(f"limit must be >= 0, got {limit}")
-    return int(seed), limit
+    return int(seed), int(NON_NEGATIVE_INT.check("limit", DEFAULT_LIMIT if limit is None else limit))
 
 
 def _requested(i, lo, hi):
@@ -61,8 +58,7 @@ def load_suite(name, root=None, *, voxel_size=None, limit=None, seed=0) -> list[
     """Pairs of one depth-camera suite of :data:`SUITES` (or "synthetic-lidar")."""
     if name == "synthetic-lidar":
         return load_synthetic_lidar(root, voxel_size=voxel_size, limit=limit, seed=seed)
-    if name not in SUITES:
-        raise ValueError(f"unknown suite {name!r}; expected one of {sorted([*SUITES, 'synthetic-lidar'])}")
+    one_of("suite", name, sorted([*SUITES, "synthetic-lidar"]))
     seed, limit = _check(seed, limit)
     cfg, out = SUITES[name], []
     lo, hi = cfg["accept"]

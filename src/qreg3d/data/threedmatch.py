@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..checks import one_of, string
 from .files import (CloudCache, first_file, layout_loader, read_matrix_blocks, read_metadata, resolve_voxel,
                     warn_skipped)
 from .io import PointCloudIOError, read_text, small_array
@@ -103,10 +104,8 @@ def read_gt_overlap(path) -> dict[tuple[int, int], float]:
 
 
 def _norm_benchmark(benchmark: str) -> str:
-    for b in BENCHMARKS:
-        if benchmark.lower() == b.lower():
-            return b
-    raise ValueError(f"unknown benchmark {benchmark!r}; expected one of {BENCHMARKS}")
+    names = {b.lower(): b for b in BENCHMARKS}  # any case
+    return names[one_of("benchmark", benchmark.lower(), list(names))]
 
 
 def _bench_dirs(root: Path, benchmark: str, scene: str, benchmarks=None):
@@ -163,22 +162,18 @@ def read_3dmatch_metadata(path) -> list[dict]:
         T[:3, 3] = small_array(trans, (3,))
         return T
 
-    def text(v):
-        if not isinstance(v, str):
-            raise TypeError(f"expected a string, got {type(v).__name__}")
-        return v
-
     def parse(meta, rows):
         if isinstance(meta, dict) and "src" in meta:  # Predator: dict of lists, rot/trans map src into tgt
             for k in range(len(meta["src"])):
-                src, tgt = text(meta["src"][k]), text(meta["tgt"][k])
+                src, tgt = string(meta["src"][k], "src"), string(meta["tgt"][k], "tgt")
                 rows.append(dict(scene=Path(src).parent.name, i=frag_id(tgt), j=frag_id(src), target=tgt,
                                  source=src, T=T_of(meta["rot"][k], meta["trans"][k]),
                                  overlap=float(meta["overlap"][k]) if "overlap" in meta else None))
         elif isinstance(meta, (list, tuple)):  # GeoTransformer: rotation/translation map pcd1 (src) into pcd0 (ref)
             for d in meta:
-                rows.append(dict(scene=text(d["scene_name"]), i=int(d["frag_id0"]), j=int(d["frag_id1"]),
-                                 target=text(d["pcd0"]), source=text(d["pcd1"]),
+                rows.append(dict(scene=string(d["scene_name"], "scene_name"), i=int(d["frag_id0"]),
+                                 j=int(d["frag_id1"]), target=string(d["pcd0"], "pcd0"),
+                                 source=string(d["pcd1"], "pcd1"),
                                  T=T_of(d["rotation"], d["translation"]),
                                  overlap=float(d["overlap"]) if "overlap" in d else None))
         else:

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..checks import at_least
 from ..core.refine import kabsch
 from ..core.scoring import score_hypotheses, squared_residuals
 from .base import Estimate, Problem, timed
@@ -50,8 +51,7 @@ class LGR:
             w = np.ones(len(problem.p)) if w is None else w
             ids, inverse, counts = np.unique(groups, return_inverse=True, return_counts=True)
             keep = np.flatnonzero(counts >= options.min_group_size)
-            if len(keep) == 0:
-                raise ValueError(f"lgr: no group has at least {options.min_group_size} correspondences")
+            at_least("lgr", len(keep), 1, f"group(s) of at least {options.min_group_size} correspondences")
             Rs, ts = [], []
             for g in keep:  # groups differ in size, so one small Kabsch per group
                 m = inverse == g

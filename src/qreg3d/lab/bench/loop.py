@@ -8,6 +8,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from ...checks import at_least
 from .. import metrics
 from .. import records as rec_io
 from .config import BenchConfig, DEFAULT_PROTOCOL, OUTPUTS, check_config, check_resume, result_config, run_config
@@ -72,8 +73,7 @@ def benchmark(cfg: BenchConfig, echo: bool = True) -> BenchResult:
     pairs = _loader(cfg.dataset)(cfg.root, **kwargs)
     if protocol == "3dmatch-info":  # the 3DMatch benchmark counts only non-consecutive fragment pairs
         pairs = metrics.valid_pairs(pairs)
-    if not pairs:
-        raise ValueError(f"dataset {cfg.dataset!r} at {cfg.root}: no pairs found")
+    at_least(f"dataset {cfg.dataset!r} at {cfg.root}", len(pairs), 1, "pairs found")
     out = Path(cfg.out)
     if cfg.fresh:
         for path in (out / name for name in OUTPUTS):

@@ -5,6 +5,7 @@ import dataclasses
 import typing
 from dataclasses import dataclass
 
+from ...checks import one_of
 from ...estimators import check_method, get_estimator, methods, required_options
 
 __all__ = ["HARNESS_OPTIONS", "MethodSpec", "parse_method_spec", "split_methods"]
@@ -12,6 +13,8 @@ __all__ = ["HARNESS_OPTIONS", "MethodSpec", "parse_method_spec", "split_methods"
 
 # estimator options the harness gives per pair: lgr's patch ids, and the pose a dataset stores with a pair ("file")
 HARNESS_OPTIONS = ("groups", "transformation")
+BOOLEANS = {  # the words a spec may use for a bool option
+    "1": True, "true": True, "yes": True, "on": True, "0": False, "false": False, "no": False, "off": False}
 
 
 # ----------------------------------------------------------------------------- method specs
@@ -65,12 +68,7 @@ def _parse_value(text: str, kind, what: str):
                 pass
         raise ValueError(f"{what}: cannot read {text!r} as {' or '.join(a.__name__ for a in args)}")
     if kind is bool:
-        low = text.lower()
-        if low in ("1", "true", "yes", "on"):
-            return True
-        if low in ("0", "false", "no", "off"):
-            return False
-        raise ValueError(f"{what}: expected true or false, got {text!r}")
+        return BOOLEANS[one_of(f"{what} (true or false)", text.lower(), BOOLEANS)]
     if kind in (int, float, str):
         try:
             return kind(text)
@@ -109,4 +107,8 @@ def parse_method_spec(spec: str) -> MethodSpec:
         if key in options:
             raise ValueError(f"{where}: option {key!r} given twice")
         options[key] = _parse_value(value, types[key], f"{where}, option {key}")
+    try:  # the values' ranges: an estimator's Options check them when built
+        get_estimator(name).Options(**options)
+    except ValueError as e:
+        raise ValueError(f"method {spec!r}: {e}") from None
     return MethodSpec(spec.strip(), name, options)
