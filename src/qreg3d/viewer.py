@@ -19,7 +19,7 @@ import time
 
 import numpy as np
 
-from .checks import Bounds, as_points, correspondence_points, transform
+from .checks import Bounds, as_points, correspondence_points, only_with, transform
 from .geometry import transform_points
 from .preprocess import median_spacing
 from .core.scoring import squared_residuals
@@ -170,8 +170,8 @@ def prepare(source, target, *, correspondences=None, voxel_size=None, transforma
     from . import api
     from .frontend.clouds import match_clouds
 
-    if correspondences is not None and voxel_size is not None:
-        raise ValueError("give correspondences or voxel_size, not both")
+    only_with("voxel_size", voxel_size is not None, correspondences is None,
+              "matches computed from the clouds, not with correspondences: give one, not both")
     if correspondences is None and voxel_size is None and transformation is None:
         raise ValueError("give correspondences (-c FILE), voxel_size (--voxel-size V) or a transformation "
                          "(--transformation T.txt)")

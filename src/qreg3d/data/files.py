@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..checks import one_of
 from ..preprocess import voxel_downsample
 from .errors import ENTRY_ERRORS, PointCloudIOError, one_line
 from .io import read_points, read_text
@@ -115,7 +116,6 @@ def read_metadata(path, parse) -> list[dict]:
 def layout_loader(root, layout: str, layouts: dict, detect, aliases: dict | None = None):
     """The loader for ``layout`` among ``layouts`` ({name: loader}); "auto" asks ``detect(root)``; ``aliases`` maps
     former layout names to current ones.  ValueError naming the choices for an unknown layout."""
-    name = detect(root) if layout == "auto" else (aliases or {}).get(layout, layout)
-    if name not in layouts:
-        raise ValueError(f"unknown layout {layout!r}; expected 'auto' or one of {sorted(layouts)}")
-    return layouts[name]
+    if layout == "auto":
+        return layouts[detect(root)]
+    return layouts[one_of("layout", (aliases or {}).get(layout, layout), ["auto", *sorted(layouts)])]

@@ -5,7 +5,6 @@ import dataclasses
 import typing
 from dataclasses import dataclass
 
-from ...checks import one_of
 from ...estimators import check_method, get_estimator, methods, required_options
 
 __all__ = ["HARNESS_OPTIONS", "MethodSpec", "parse_method_spec", "split_methods"]
@@ -68,7 +67,9 @@ def _parse_value(text: str, kind, what: str):
                 pass
         raise ValueError(f"{what}: cannot read {text!r} as {' or '.join(a.__name__ for a in args)}")
     if kind is bool:
-        return BOOLEANS[one_of(f"{what} (true or false)", text.lower(), BOOLEANS)]
+        if text.lower() not in BOOLEANS:
+            raise ValueError(f"{what}: expected true or false, got {text!r}")
+        return BOOLEANS[text.lower()]
     if kind in (int, float, str):
         try:
             return kind(text)
