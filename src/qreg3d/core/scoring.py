@@ -259,9 +259,7 @@ def score_hypotheses(R, t, p, q, threshold: float, weights=None, *, sequential: 
         the hypotheses counted on all K; the others' support is their count scaled by K / (correspondences seen).
     """
     R, t, p, q = (np.asarray(a, dtype=np.float64) for a in (R, t, p, q))
-    H = len(R)
-    if H == 0:
-        raise ValueError("no hypotheses to score")
+    H = len(R)  # H >= 1: every caller (the estimators) returns before scoring no hypothesis
     if anchors is not None:
         anchors = np.asarray(anchors)
         if anchors.shape != (H,) or not np.issubdtype(anchors.dtype, np.integer) or \
