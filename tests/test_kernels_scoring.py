@@ -154,5 +154,7 @@ def test_pair_kernels_match_the_reference_on_random_matches():
 
 def test_bad_anchors_are_named():
     p = np.zeros((5, 3))
-    with pytest.raises(ValueError, match="anchors must be"):
+    with pytest.raises(ValueError, match=r"anchors must lie in \[0, 5\)"):
         score_hypotheses(np.eye(3)[None], np.zeros((1, 3)), p, p, 0.1, anchors=[7])
+    with pytest.raises(ValueError, match=r"anchors must be 1 \(one per row\) of integer point indices"):
+        score_hypotheses(np.eye(3)[None], np.zeros((1, 3)), p, p, 0.1, anchors=[1, 2])

@@ -177,12 +177,13 @@ def as_points(x, name: str) -> np.ndarray:
     return a
 
 
-def point_indices(x, n: int, name: str) -> np.ndarray:
-    """(m,) int64 rows of a cloud of ``n`` points; ValueError naming ``name`` for another shape, a non-integer dtype
-    or an index outside [0, n) (Open3D, for one, warns and drops an out-of-range index)."""
+def point_indices(x, n: int, name: str, *, length: int | None = None) -> np.ndarray:
+    """(m,) int64 rows of a cloud of ``n`` points (m = ``length`` when given); ValueError naming ``name`` for another
+    shape, a non-integer dtype or an index outside [0, n) (Open3D, for one, warns and drops an out-of-range index)."""
     a = np.asarray(x)
-    if a.ndim != 1 or not (a.dtype.kind in "iu" or a.size == 0):
-        raise ValueError(f"{name} must be a 1-D array of integer point indices, got shape {a.shape} dtype {a.dtype}")
+    if a.ndim != 1 or not (a.dtype.kind in "iu" or a.size == 0) or length not in (None, a.size):
+        want = "a 1-D array" if length is None else f"{length} (one per row)"
+        raise ValueError(f"{name} must be {want} of integer point indices, got shape {a.shape} dtype {a.dtype}")
     if a.size and (a.min() < 0 or a.max() >= n):
         raise ValueError(f"{name} must lie in [0, {n}) ({n} points), got {a.min()} .. {a.max()}")
     return a.astype(np.int64)

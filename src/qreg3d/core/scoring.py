@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..checks import point_indices
 from ..geometry import rotate_translate
 
 CHUNK_BYTES = 8 * 2**20  # residual block per chunk: keeps memory flat whatever H and K are
@@ -261,10 +262,7 @@ def score_hypotheses(R, t, p, q, threshold: float, weights=None, *, sequential: 
     R, t, p, q = (np.asarray(a, dtype=np.float64) for a in (R, t, p, q))
     H = len(R)  # H >= 1: every caller (the estimators) returns before scoring no hypothesis
     if anchors is not None:
-        anchors = np.asarray(anchors)
-        if anchors.shape != (H,) or not np.issubdtype(anchors.dtype, np.integer) or \
-                (H and (anchors.min() < 0 or anchors.max() >= len(p))):
-            raise ValueError(f"anchors must be ({H},) int indices into the {len(p)} correspondences")
+        anchors = point_indices(anchors, len(p), "anchors", length=H)
         support, exact = _anchored_support(R, t, anchors, p, q, threshold, weights, sequential, seed)
     else:
         support, exact = _expanded_support(R, t, p, q, threshold, weights, sequential, seed)
