@@ -140,14 +140,17 @@ def open3d_multiway(clouds, voxel):
 def gt_icp_map(gt):
     """A ``map_fn`` for register_many whose edges are ICP (the same schedule) started from the GT pose instead
     of Q-REG's: where the data's best alignment is (3DMatch's gt.log is off it by up to 2 deg on redkitchen)."""
-    from qreg3d.multiway import ICP_SCHEDULE, Edge
+    from qreg3d.multiway import ICP_SCHEDULE, Edge, prepare_scan
     from qreg3d.icp import icp
 
     def run(fn, tasks):
-        for i, j, _, _, fine_source, fine_target, normals, voxel, _ in tasks:
+        if fn is prepare_scan:  # each scan's own work, as in register_many
+            yield from map(fn, tasks)
+            return
+        for i, j, source, target, voxel, _ in tasks:
             start, T = time.perf_counter(), np.linalg.inv(gt[i]) @ gt[j]
             for f in ICP_SCHEDULE:
-                out = icp(fine_source, fine_target, T, max_distance=f * voxel, target_normals=normals)
+                out = icp(source.fine, target.fine, T, max_distance=f * voxel, target_normals=target.normals)
                 T = out.transformation
             ok = out.fitness >= 0.05
             yield Edge(i, j, T, 1.0, out.fitness, out.information, ok, "" if ok else "no overlap",

@@ -17,6 +17,7 @@ from qreg3d import register_clouds, register_many  # noqa: E402
 from qreg3d.data.synthetic import make_scene, render_scan  # noqa: E402
 from qreg3d.geometry import rotation_error_deg  # noqa: E402
 from qreg3d.icp import icp, se3_exp  # noqa: E402
+from qreg3d.multiway import prepare_scan  # noqa: E402
 
 DATA = Path(os.environ.get("QREG3D_DATA", Path(__file__).resolve().parents[1].parent / "shared" / "data"))
 VOXEL = 0.08
@@ -43,6 +44,9 @@ def room():
     cache = {}
 
     def record(fn, tasks):
+        if fn is prepare_scan:  # each scan's own work: not an edge
+            yield from map(fn, tasks)
+            return
         for t in tasks:
             cache[t[0], t[1]] = fn(t)
             yield cache[t[0], t[1]]
@@ -55,6 +59,9 @@ def _replay(cache, wrong=()):
     """A map_fn that returns the recorded edges, those in ``wrong`` with a wrong pose (still confident): edge
     (i, j) moved by WRONG^(i + 1), so that no two wrong edges agree on a pose."""
     def run(fn, tasks):
+        if fn is prepare_scan:
+            yield from map(fn, tasks)
+            return
         for t in tasks:
             e = cache[t[0], t[1]]
             bad = np.linalg.matrix_power(WRONG, e.i + 1)

@@ -250,7 +250,9 @@ def register_clouds(source, target, *, voxel_size: float, method: str = "qreg", 
     as coordinates.  Downsampling does not move the frames, so the transform is valid for the original clouds.
 
     Args:
-        source (N, 3), target (M, 3): raw clouds (numpy, torch or open3d).  voxel_size: feature voxel, > 0.
+        source (N, 3), target (M, 3): raw clouds (numpy, torch or open3d), or
+            :class:`~qreg3d.frontend.clouds.PreparedCloud` (:func:`~qreg3d.frontend.clouds.prepare_cloud`, the same
+            front-end settings): the same pose, without redoing a scan's own front end.  voxel_size: feature voxel.
         features: "fpfh" (Open3D) or "learned" (the committed learned matcher, torch).
         mutual, checkpoint, max_keypoints, orient_voxels: as for :func:`~qreg3d.frontend.clouds.match_clouds`
             (keypoints per cloud at most, "auto": each front end's measured cap, None: all; FPFH normals oriented

@@ -14,41 +14,18 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
-from .api import register_clouds
 from .checks import POSITIVE, as_points
+from .edges import FRONT_END, ICP_SCHEDULE, MIN_FITNESS, Edge, Scan, _edge_task, prepare_scan
 from .geometry import rotation_angle_deg, transform_points
-from .icp import icp, point_normals
 from .preprocess import voxel_downsample
 
-__all__ = ["CYCLE_ROTATION_DEG", "CYCLE_VOXELS", "MIN_FITNESS", "Edge", "MultiwayResult", "candidate_pairs",
-           "loop_candidates", "read_poses", "register_many", "write_poses"]
+__all__ = ["CYCLE_ROTATION_DEG", "CYCLE_VOXELS", "FRONT_END", "ICP_SCHEDULE", "MIN_FITNESS", "Edge", "MultiwayResult", "Scan", "candidate_pairs",
+           "loop_candidates", "prepare_scan", "read_poses", "register_many", "write_poses"]
 
 CYCLE_ROTATION_DEG = 2.0  # a triangle of edges closes when its composed motion is under 2 deg ...
 CYCLE_VOXELS = 1.0  # ... and 1 feature voxel (correct ICP-refined edges close to < 0.3 deg, < 0.2 voxel)
-MIN_FITNESS = 0.05  # ICP inlier share below which a confident pose still cannot be refined: the edge is dropped
-ICP_SCHEDULE = (1.0, 0.5, 0.25)  # ICP cut-offs in feature voxels, coarse to fine
 LOOP_CANDIDATES = 2  # pairs="sequential": loop-closure candidates tried per scan
 MIN_POINTS = 100  # a cloud with fewer points (after the fine voxel) cannot give features and a surface
-
-
-@dataclass(frozen=True)
-class Edge:
-    """One pairwise registration: cloud ``j`` (source) -> frame of cloud ``i`` (target), i < j.
-
-    transformation: (4, 4) float64 after ICP.  confidence: Q-REG's calibrated confidence.  fitness: ICP's
-    inlier share.  information: (6, 6) float64 (rotation first, in frame i).  kept: used by the graph;
-    otherwise ``reason`` says why not.  seconds: time spent on the edge.
-    """
-
-    i: int
-    j: int
-    transformation: np.ndarray
-    confidence: float
-    fitness: float
-    information: np.ndarray
-    kept: bool
-    reason: str = ""
-    seconds: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -126,26 +103,6 @@ def _check_clouds(clouds, voxel_size) -> list[np.ndarray]:
         if clouds[a].shape == clouds[b].shape and np.array_equal(clouds[a], clouds[b]):
             raise ValueError(f"clouds[{a}] and clouds[{b}] are the same cloud (duplicate input)")
     return clouds
-
-
-def _edge_task(task) -> Edge:
-    """One edge, a picklable ``(i, j, source, target, fine_source, fine_target, target_normals, voxel, options)``
-    task: Q-REG on the scans, then ICP on the fine clouds (cut-offs ``ICP_SCHEDULE`` voxels)."""
-    import time
-
-    i, j, source, target, fine_source, fine_target, normals, voxel, options = task
-    start = time.perf_counter()
-    res = register_clouds(source, target, voxel_size=voxel, **options)
-    T, fit, info = res.transformation, 0.0, np.zeros((6, 6))
-    if res.reliable:
-        for f in ICP_SCHEDULE:
-            out = icp(fine_source, fine_target, T, max_distance=f * voxel, target_normals=normals)
-            T, fit, info = out.transformation, out.fitness, out.information
-    reason = "" if res.reliable else f"pairwise: {res.message}"
-    if res.reliable and fit < MIN_FITNESS:
-        reason = f"ICP fitness {fit:.3f} < {MIN_FITNESS}"
-    return Edge(i, j, T, float(res.confidence), float(fit), info, not reason, reason,
-                time.perf_counter() - start)
 
 
 def _closure(edges: dict, a: int, b: int, c: int) -> tuple[float, float]:
@@ -242,8 +199,8 @@ def _optimise(poses: list, edges: list[Edge], reference: int) -> list:
     return [pose(sol.x, k) if p is not None else None for k, p in enumerate(poses)]
 
 
-def _map(map_fn, tasks):
-    return list(map(_edge_task, tasks)) if map_fn is None else list(map_fn(_edge_task, tasks))
+def _map(map_fn, tasks, fn=_edge_task):
+    return list(map(fn, tasks)) if map_fn is None else list(map_fn(fn, tasks))
 
 
 def loop_candidates(poses, clouds, done, per_scan: int = LOOP_CANDIDATES) -> list[tuple[int, int]]:
@@ -304,8 +261,9 @@ def register_many(clouds,
         pairs: candidate edges: "all" (up to a few dozen scans), "sequential" (i -> i+1, i+2, then loop closures
             near the first solution: :func:`loop_candidates`), or a list of (i, j) pairs.
         reference: the cloud whose frame the poses are in.
-        map_fn: optional ``map``-like ``(function, tasks) -> results in task order`` running the edges (a process
-            pool's ``map``, a Dask client's ...); default: the built-in ``map``, in this process.
+        map_fn: optional ``map``-like ``(function, tasks) -> results in task order`` running the scans' own work
+            (:func:`prepare_scan`, once per scan) and then the edges (a process pool's ``map``, a Dask client's
+            ...); default: the built-in ``map``, in this process.
         **options: passed to :func:`~qreg3d.register_clouds` (method, features, ...).
     Returns:
         MultiwayResult: ``poses[i]`` (4, 4) cloud i -> cloud ``reference``, or None where unregistered.
@@ -322,14 +280,16 @@ def register_many(clouds,
     n = len(clouds)
     if isinstance(reference, bool) or not isinstance(reference, (int, np.integer)) or not 0 <= reference < n:
         raise ValueError(f"reference must be an index in [0, {n - 1}], got {reference!r}")
-    fine = [voxel_downsample(c, voxel_size / 4) for c in clouds]
-    normals = [point_normals(f) for f in fine]
+    t_scans = time.perf_counter()
+    scans = _map(map_fn, [(c, voxel_size, options) for c in clouds], prepare_scan)  # each scan's work once
+
     def task(i, j):
-        return i, j, clouds[j], clouds[i], fine[j], fine[i], normals[i], voxel_size, options
+        return i, j, scans[j], scans[i], voxel_size, options
 
     t_edges = time.perf_counter()
     edges = _cycle_check(_map(map_fn, [task(i, j) for i, j in candidate_pairs(n, pairs)]), voxel_size, reference)
     if isinstance(pairs, str) and pairs == "sequential":  # loop closures near the first solution, then all again
+        fine = [s.fine for s in scans]
         loops = loop_candidates(_solve(n, edges, reference, voxel_size)[0], fine, {(e.i, e.j) for e in edges})
         edges = _cycle_check(edges + _map(map_fn, [task(i, j) for i, j in loops]), voxel_size, reference)
     t_graph = time.perf_counter()
@@ -340,7 +300,7 @@ def register_many(clouds,
             mine = [e for e in edges if k in (e.i, e.j)]
             why = "; ".join(f"({e.i}, {e.j}): {e.reason}" for e in mine if not e.kept) or "no candidate edge"
             messages[k] = f"cloud {k} is not connected to cloud {reference} by a kept edge ({why})"
-    timings = {"edges": t_graph - t_edges, "graph": time.perf_counter() - t_graph,
+    timings = {"scans": t_edges - t_scans, "edges": t_graph - t_edges, "graph": time.perf_counter() - t_graph,
                "total": time.perf_counter() - start}
     return MultiwayResult(poses, edges, int(reference), clouds, messages, timings)
 

@@ -23,10 +23,14 @@ Edges: Q-REG on each candidate pair, refined by ICP, kept when reliable and cons
 
 
 def _edge_map(args):
-    """``map_fn`` of register_many for --workers / --executor, printing one progress line per edge (stderr)."""
+    """``map_fn`` of register_many for --workers / --executor, showing progress on stderr (:func:`_progress`).
+    Every executor hands the results back in task order as they finish, so the poses do not depend on it."""
     from concurrent.futures import ProcessPoolExecutor
 
     def run(fn, tasks):
+        from ..multiway import prepare_scan  # here, not on top: `qreg3d --help` stays light
+
+        what = "scans" if fn is prepare_scan else "edges"
         if args.executor == "dask":
             from ..lab import executors
 
@@ -39,20 +43,48 @@ def _edge_map(args):
                   if args.scheduler is None else nullcontext()) as cluster, \
                     Client(args.scheduler or cluster) as client:
                 futures = client.map(fn, tasks, pure=False)
-                yield from _progress((f.result() for f in futures), len(tasks))  # in order, as they finish
+                yield from _progress((f.result() for f in futures), len(tasks), what, args.progress)
         elif args.workers > 1:
             with ProcessPoolExecutor(args.workers) as pool:
-                yield from _progress(pool.map(fn, tasks), len(tasks))
+                yield from _progress(pool.map(fn, tasks), len(tasks), what, args.progress)
         else:
-            yield from _progress(map(fn, tasks), len(tasks))
+            yield from _progress(map(fn, tasks), len(tasks), what, args.progress)
     return run
 
 
-def _progress(edges, total):
-    for n, e in enumerate(edges, 1):
-        state = "kept" if e.kept else f"rejected: {e.reason[:70]}"
-        print(f"edge {n}/{total} ({e.i}, {e.j}) {e.seconds:.1f} s {state}", file=sys.stderr, flush=True)
-        yield e
+def _bar(total: int, what: str, mode: str):
+    """A tqdm bar on stderr, or None: --progress none / lines, auto without a terminal on stderr, or no tqdm
+    (optional: docs/multiway.md)."""
+    if mode in ("none", "lines") or (mode == "auto" and not sys.stderr.isatty()):
+        return None
+    try:
+        from tqdm import tqdm
+    except ImportError:
+        return None
+    return tqdm(total=total, desc=what, unit=what[:-1], file=sys.stderr, dynamic_ncols=True, leave=True)
+
+
+def _progress(items, total: int, what: str, mode: str = "auto"):
+    """Pass ``items`` (edges or prepared scans, in task order) through, advancing a bar per item (a terminal,
+    or --progress bar) or else printing a line per edge (--progress none: nothing)."""
+    from ..multiway import Edge
+
+    bar, kept = _bar(total, what, mode), 0
+    try:
+        for n, e in enumerate(items, 1):
+            if isinstance(e, Edge):
+                kept += e.kept
+                state = "kept" if e.kept else f"rejected: {e.reason[:70]}"
+                if bar is not None:
+                    bar.set_postfix_str(f"kept {kept}/{n}", refresh=False)
+                elif mode != "none":
+                    print(f"edge {n}/{total} ({e.i}, {e.j}) {e.seconds:.1f} s {state}", file=sys.stderr, flush=True)
+            if bar is not None:
+                bar.update()
+            yield e
+    finally:
+        if bar is not None:
+            bar.close()
 
 
 def _register_many(args) -> int:
@@ -92,6 +124,11 @@ def _add_register_many(command) -> None:
     m.add_argument("--workers", type=POSITIVE_INT, default=1, help="edges in parallel processes (default: 1)")
     m.add_argument("--executor", choices=["local", "dask"], default="local")
     m.add_argument("--scheduler", default=None, help="with --executor dask: a scheduler address (tcp://...)")
+    m.add_argument("--progress", choices=["auto", "bar", "lines", "none"], default="auto", help="on stderr: a bar "
+                   "over the edges (auto: when stderr is a terminal and tqdm is installed), a line per edge "
+                   "(auto otherwise), or nothing")
+    m.add_argument("--no-progress", "--quiet", dest="progress", action="store_const", const="none",
+                   help="same as --progress none")
     m.set_defaults(run=_register_many)
 # ---- end of qreg3d register-many ---------------------------------------------------------------------------
 

@@ -10,7 +10,7 @@ from scipy.spatial import cKDTree
 from ..checks import POSITIVE, POSITIVE_INT, as_points, point_indices
 from ..preprocess import median_spacing, voxel_downsample
 
-__all__ = ["feature_points", "fpfh", "keypoint_subset", "orient_normals_by_curvature"]
+__all__ = ["feature_cloud", "feature_points", "fpfh", "keypoint_subset", "orient_normals_by_curvature"]
 
 
 def _open3d():
@@ -91,23 +91,27 @@ def fpfh(points: np.ndarray, voxel_size: float, *, normal_radius: float | None =
 
 
 def feature_points(source, target, voxel_size: float, min_points: int, what: str):
-    """Both clouds checked (:func:`qreg3d.checks.as_points`) and voxel-downsampled at ``voxel_size`` for a feature
-    front end: (src (N', 3), tgt (M', 3)).  ValueError naming the cloud when fewer than ``min_points`` remain or
+    """Both clouds checked and voxel-downsampled at ``voxel_size`` for a feature front end (:func:`feature_cloud`):
+    (src (N', 3), tgt (M', 3))."""
+    return (feature_cloud(source, voxel_size, min_points, what, "source"),
+            feature_cloud(target, voxel_size, min_points, what, "target"))
+
+
+def feature_cloud(cloud, voxel_size: float, min_points: int, what: str, name: str = "cloud") -> np.ndarray:
+    """(N', 3) ``cloud`` checked (:func:`qreg3d.checks.as_points`) and voxel-downsampled at ``voxel_size`` for a
+    feature front end ``what``.  ValueError naming the cloud ``name`` when fewer than ``min_points`` remain or
     when the voxel is far below the point spacing (the feature neighbourhoods, a few voxels wide, would be empty)."""
-    out = []
-    for cloud, name in ((source, "source"), (target, "target")):
-        down = voxel_downsample(as_points(cloud, name), voxel_size)
-        if len(down) < min_points:
-            raise ValueError(f"{name}: {len(down)} point(s) after {voxel_size:g} voxel downsampling; {what} needs "
-                             f"at least {min_points} (empty cloud, or voxel size too large)")
-        # Centroids of a sensible grid lie ~0.6-1 voxel apart; far more means the grid merged nothing.
-        spacing = median_spacing(down)
-        if voxel_size < spacing / 4:
-            raise ValueError(f"voxel_size={voxel_size:g} is far below the {name} cloud's point spacing "
-                             f"({spacing:.3g}): the feature neighbourhoods would be empty; use a voxel size of "
-                             f"at least the spacing (e.g. 0.05 for indoor scans in metres, 0.3 for LiDAR)")
-        out.append(down)
-    return out[0], out[1]
+    down = voxel_downsample(as_points(cloud, name), voxel_size)
+    if len(down) < min_points:
+        raise ValueError(f"{name}: {len(down)} point(s) after {voxel_size:g} voxel downsampling; {what} needs "
+                         f"at least {min_points} (empty cloud, or voxel size too large)")
+    # Centroids of a sensible grid lie ~0.6-1 voxel apart; far more means the grid merged nothing.
+    spacing = median_spacing(down)
+    if voxel_size < spacing / 4:
+        raise ValueError(f"voxel_size={voxel_size:g} is far below the {name} cloud's point spacing "
+                         f"({spacing:.3g}): the feature neighbourhoods would be empty; use a voxel size of "
+                         f"at least the spacing (e.g. 0.05 for indoor scans in metres, 0.3 for LiDAR)")
+    return down
 
 
 def keypoint_subset(n: int, max_keypoints: int | None) -> np.ndarray | None:

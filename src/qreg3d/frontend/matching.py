@@ -17,8 +17,8 @@ MIN_FEATURE_POINTS = 10  # below this a 100-neighbour FPFH is meaningless
 # 10 000 and 20 000), q 5 of 6 (6).  3500 loses a 3DMatch pair and two rooms.
 MAX_KEYPOINTS = 5000
 
-__all__ = ["MAX_KEYPOINTS", "MIN_FEATURE_POINTS", "check_ratio", "check_top_k", "fpfh_correspondences",
-           "match_features"]
+__all__ = ["MAX_KEYPOINTS", "MIN_FEATURE_POINTS", "check_ratio", "check_top_k", "describe_fpfh",
+           "fpfh_correspondences", "match_described", "match_features"]
 
 
 def check_ratio(ratio):
@@ -90,10 +90,24 @@ def fpfh_correspondences(source, target, voxel_size: float, *, mutual: bool = Tr
         scores (K,)).
     """
     src, tgt = feature_points(source, target, voxel_size, MIN_FEATURE_POINTS, "FPFH")
-    keep = [keypoint_subset(len(c), max_keypoints) for c in (src, tgt)]
-    fs, ft = (fpfh(c, voxel_size, orient_radius=orient_radius, indices=k) for c, k in zip((src, tgt), keep))
-    corr, scores = match_features(fs, ft, mutual=mutual, ratio=ratio, top_k=top_k)
-    for col, k in enumerate(keep):  # back to indices into the downsampled clouds
+    described = [describe_fpfh(c, voxel_size, max_keypoints, orient_radius) for c in (src, tgt)]
+    corr, scores = match_described(*described, mutual=mutual, ratio=ratio, top_k=top_k)
+    return src, tgt, corr, scores
+
+
+def describe_fpfh(down: np.ndarray, voxel_size: float, max_keypoints: int | None = MAX_KEYPOINTS,
+                  orient_radius: float | None = None):
+    """One downsampled cloud's side of :func:`fpfh_correspondences`: (keypoints (n,) int64 indices into ``down``
+    or None for all, FPFH (n, 33) float64 of those keypoints)."""
+    keep = keypoint_subset(len(down), max_keypoints)
+    return keep, fpfh(down, voxel_size, orient_radius=orient_radius, indices=keep)
+
+
+def match_described(source, target, *, mutual: bool = True, ratio: float | None = None, top_k: int = 1):
+    """Match two :func:`describe_fpfh` outputs ``(keypoints, descriptors)`` (:func:`match_features`): (corr (K, 2)
+    int64 indices into the two downsampled clouds, scores (K,))."""
+    corr, scores = match_features(source[1], target[1], mutual=mutual, ratio=ratio, top_k=top_k)
+    for col, k in enumerate((source[0], target[0])):  # back to indices into the downsampled clouds
         if k is not None:
             corr[:, col] = k[corr[:, col]]
-    return src, tgt, corr, scores
+    return corr, scores
