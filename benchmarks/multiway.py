@@ -192,10 +192,10 @@ def open3d_on_our_edges(result, voxel):
     Returns (poses, seconds)."""
     import open3d as o3d
 
-    from qreg3d.multiway import _spanning_poses
+    from qreg3d.posegraph import spanning_poses
 
     reg = o3d.pipelines.registration
-    start_poses = _spanning_poses(len(result.poses), result.edges, result.reference)
+    start_poses = spanning_poses(len(result.poses), result.edges, result.reference)
     graph = reg.PoseGraph()
     for P in start_poses:
         graph.nodes.append(reg.PoseGraphNode(np.eye(4) if P is None else P))

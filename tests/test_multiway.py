@@ -3,6 +3,7 @@
 and the real bunny scans (skipped without shared/data)."""
 from __future__ import annotations
 
+import importlib.util
 import os
 import subprocess
 import sys
@@ -238,14 +239,50 @@ def test_view_merged_scans_serves_one_cloud_per_registered_scan(room):
     assert c.shape == (4, 3) and len({tuple(x) for x in c}) == 4
 
 
-def test_process_pool_gives_the_same_poses(room):
+@pytest.fixture(scope="module")
+def three(room):
+    """The first 3 scans, edges (0, 1), (1, 2), in this process with the built-in map."""
+    return room[0][:3], register_many(room[0][:3], VOXEL, pairs=[(0, 1), (1, 2)])
+
+
+def test_process_pool_gives_the_same_poses(three):
     from concurrent.futures import ProcessPoolExecutor
 
-    clouds = room[0][:3]
-    here = register_many(clouds, VOXEL, pairs=[(0, 1), (1, 2)])
+    clouds, here = three
     with ProcessPoolExecutor(2) as pool:
         there = register_many(clouds, VOXEL, pairs=[(0, 1), (1, 2)], map_fn=pool.map)
     assert np.stack(here.poses).tobytes() == np.stack(there.poses).tobytes()
+
+
+def test_dask_gives_the_same_poses(three):
+    distributed = pytest.importorskip("distributed", reason="the dask extra (pip install 'qreg3d[dask]') is absent")
+    clouds, here = three
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None) as c, \
+            distributed.Client(c) as client:
+        def dask_map(fn, tasks):  # results in task order
+            return client.gather(client.map(fn, tasks, pure=False))
+
+        there = register_many(clouds, VOXEL, pairs=[(0, 1), (1, 2)], map_fn=dask_map)
+    assert np.stack(here.poses).tobytes() == np.stack(there.poses).tobytes()
+
+
+def test_cli_progress_bar_over_the_edges_leaves_the_poses_alone(room, tmp_path, capsys):
+    from qreg3d.cli import main
+    from qreg3d.data.io import write_points
+
+    paths = [str(tmp_path / f"s{k}.npy") for k in range(3)]
+    for p, c in zip(paths, room[0][:3]):
+        write_points(p, c)
+    args = ["register-many", *paths, "--voxel-size", str(VOXEL), "--pairs", "sequential"]
+    assert main([*args, "-o", str(tmp_path / "quiet.txt"), "--no-progress"]) == 0
+    assert "edge" not in capsys.readouterr().err
+    assert main([*args, "-o", str(tmp_path / "bar.txt"), "--progress", "bar", "--workers", "2"]) == 0
+    err = capsys.readouterr().err
+    if importlib.util.find_spec("tqdm") is not None:
+        assert "edges: 100%" in err and "3/3" in err and "scans: 100%" in err, err[-500:]
+    else:  # no tqdm: a line per edge instead
+        assert "edge 3/3" in err
+    assert (tmp_path / "bar.txt").read_text() == (tmp_path / "quiet.txt").read_text()  # %.17g: bit for bit
 
 
 def test_sequential_adds_loop_closures_near_the_first_solution(room):

@@ -1,5 +1,6 @@
-"""Many scans, one frame: ``register_many`` = pairwise Q-REG edges, ICP-refined, checked over cycles, then a
-pose graph solved with ``scipy.optimize.least_squares`` on SE(3) (why scipy and not Open3D: docs/multiway.md).
+"""Many scans, one frame: ``register_many`` = pairwise Q-REG edges (each scan's own work done once), ICP-refined,
+checked over cycles, then a pose graph solved with ``scipy.optimize.least_squares`` on SE(3)
+(:mod:`qreg3d.posegraph`; why scipy and not Open3D: docs/multiway.md).
 
 Frames: ``poses[i]`` (4, 4) maps points of cloud i into the frame of the reference cloud; an edge (i, j), i < j,
 holds the pose of cloud j (source) in the frame of cloud i (target), as 3DMatch's ``gt.log`` ``T_ij``.
@@ -7,25 +8,48 @@ holds the pose of cloud j (source) in the frame of cloud i (target), as 3DMatch'
 from __future__ import annotations
 
 import itertools
-from collections import deque
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-from scipy.optimize import least_squares
-from scipy.spatial.transform import Rotation
 
+from .api import register_clouds
+from .frontend.clouds import PreparedCloud, prepare_cloud
 from .checks import POSITIVE, as_points
-from .edges import FRONT_END, ICP_SCHEDULE, MIN_FITNESS, Edge, Scan, _edge_task, prepare_scan
 from .geometry import rotation_angle_deg, transform_points
+from .icp import icp, point_normals
+from .posegraph import solve_graph
 from .preprocess import voxel_downsample
 
-__all__ = ["CYCLE_ROTATION_DEG", "CYCLE_VOXELS", "FRONT_END", "ICP_SCHEDULE", "MIN_FITNESS", "Edge", "MultiwayResult", "Scan", "candidate_pairs",
-           "loop_candidates", "prepare_scan", "read_poses", "register_many", "write_poses"]
+__all__ = ["CYCLE_ROTATION_DEG", "CYCLE_VOXELS", "FRONT_END", "MIN_FITNESS", "Edge", "MultiwayResult", "Scan",
+           "candidate_pairs", "loop_candidates", "prepare_scan", "read_poses", "register_many", "write_poses"]
 
 CYCLE_ROTATION_DEG = 2.0  # a triangle of edges closes when its composed motion is under 2 deg ...
 CYCLE_VOXELS = 1.0  # ... and 1 feature voxel (correct ICP-refined edges close to < 0.3 deg, < 0.2 voxel)
+MIN_FITNESS = 0.05  # ICP inlier share below which a confident pose still cannot be refined: the edge is dropped
+ICP_SCHEDULE = (1.0, 0.5, 0.25)  # ICP cut-offs in feature voxels, coarse to fine
 LOOP_CANDIDATES = 2  # pairs="sequential": loop-closure candidates tried per scan
+FRONT_END = ("features", "max_keypoints", "orient_voxels")  # register_clouds options a prepared scan depends on
 MIN_POINTS = 100  # a cloud with fewer points (after the fine voxel) cannot give features and a surface
+
+
+@dataclass(frozen=True)
+class Edge:
+    """One pairwise registration: cloud ``j`` (source) -> frame of cloud ``i`` (target), i < j.
+
+    transformation: (4, 4) float64 after ICP.  confidence: Q-REG's calibrated confidence.  fitness: ICP's
+    inlier share.  information: (6, 6) float64 (rotation first, in frame i).  kept: used by the graph;
+    otherwise ``reason`` says why not.  seconds: time spent on the edge.
+    """
+
+    i: int
+    j: int
+    transformation: np.ndarray
+    confidence: float
+    fitness: float
+    information: np.ndarray
+    kept: bool
+    reason: str = ""
+    seconds: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -105,6 +129,46 @@ def _check_clouds(clouds, voxel_size) -> list[np.ndarray]:
     return clouds
 
 
+@dataclass(frozen=True)
+class Scan:
+    """One scan's own work, done once for all its edges (:func:`prepare_scan`): ``front`` the front end of
+    :func:`~qreg3d.register_clouds` (:class:`~qreg3d.frontend.clouds.PreparedCloud`), ``fine`` (F, 3) float64 the
+    scan at a quarter voxel (ICP) and ``normals`` (F, 3) float64 its normals."""
+
+    front: PreparedCloud
+    fine: np.ndarray
+    normals: np.ndarray
+
+
+def prepare_scan(task) -> Scan:
+    """One scan, a picklable ``(cloud, voxel, options)`` task (``options``: those of register_clouds; the
+    front-end ones, ``FRONT_END``, shape the prepared cloud): :class:`Scan`."""
+    cloud, voxel, options = task
+    front = prepare_cloud(cloud, voxel, **{k: options[k] for k in FRONT_END if k in options})
+    fine = voxel_downsample(cloud, voxel / 4)
+    return Scan(front, fine, point_normals(fine))
+
+
+def _edge_task(task) -> Edge:
+    """One edge, a picklable ``(i, j, source, target, voxel, options)`` task (source, target: :class:`Scan`):
+    Q-REG on the prepared scans, then ICP on the fine clouds (cut-offs ``ICP_SCHEDULE`` voxels)."""
+    import time
+
+    i, j, source, target, voxel, options = task
+    start = time.perf_counter()
+    res = register_clouds(source.front, target.front, voxel_size=voxel, **options)
+    T, fit, info = res.transformation, 0.0, np.zeros((6, 6))
+    if res.reliable:
+        for f in ICP_SCHEDULE:
+            out = icp(source.fine, target.fine, T, max_distance=f * voxel, target_normals=target.normals)
+            T, fit, info = out.transformation, out.fitness, out.information
+    reason = "" if res.reliable else f"pairwise: {res.message}"
+    if res.reliable and fit < MIN_FITNESS:
+        reason = f"ICP fitness {fit:.3f} < {MIN_FITNESS}"
+    return Edge(i, j, T, float(res.confidence), float(fit), info, not reason, reason,
+                time.perf_counter() - start)
+
+
 def _closure(edges: dict, a: int, b: int, c: int) -> tuple[float, float]:
     """(rotation deg, translation) of ``T_ac^-1 T_ab T_bc``, the motion around triangle a < b < c."""
     D = np.linalg.solve(edges[a, c].transformation, edges[a, b].transformation @ edges[b, c].transformation)
@@ -141,64 +205,6 @@ def _cycle_check(edges: list[Edge], voxel: float, reference: int) -> list[Edge]:
     return [replace(e, kept=False, reason=reasons[e.i, e.j]) if (e.i, e.j) in reasons else e for e in edges]
 
 
-def _spanning_poses(n: int, edges: list[Edge], reference: int) -> list:
-    """Initial poses by breadth-first search from ``reference`` over kept edges (most confident first);
-    None where a cloud is not connected."""
-    adj = {k: [] for k in range(n)}
-    for e in sorted(edges, key=lambda e: (-e.confidence * e.fitness, e.i, e.j)):
-        if e.kept:
-            adj[e.i].append((e.j, e.transformation))
-            adj[e.j].append((e.i, np.linalg.inv(e.transformation)))
-    poses, todo = [None] * n, deque([reference])
-    poses[reference] = np.eye(4)
-    while todo:
-        a = todo.popleft()
-        for b, T in adj[a]:  # T maps b into a
-            if poses[b] is None:
-                poses[b] = poses[a] @ T
-                todo.append(b)
-    return poses
-
-
-def _optimise(poses: list, edges: list[Edge], reference: int) -> list:
-    """Least squares on SE(3): each free pose is ``exp(x) P0`` (x: rotation vector, translation), each kept edge
-    a residual ``L^T log(P_i^-1 P_j T_ij^-1)`` (frame i, like the information) with ``L L^T`` the edge's
-    information divided by its inlier count (every trusted edge weighs alike; rotation by its spread)."""
-    free = [k for k, p in enumerate(poses) if p is not None and k != reference]
-    col = {k: 6 * n for n, k in enumerate(free)}
-    used = [e for e in edges if e.kept and poses[e.i] is not None and poses[e.j] is not None]
-    if not free or not used:
-        return poses
-    weights = []
-    for e in used:
-        info = e.information / max(e.information[3, 3], 1.0) + 1e-9 * np.eye(6)
-        weights.append(np.linalg.cholesky(info).T)
-
-    def pose(x, k):
-        if k not in col:
-            return poses[k]
-        d = x[col[k]:col[k] + 6]
-        R = Rotation.from_rotvec(d[:3]).as_matrix()
-        return np.block([[R @ poses[k][:3, :3], (R @ poses[k][:3, 3] + d[3:])[:, None]], [np.zeros((1, 3)), 1.0]])
-
-    def residuals(x):
-        out = []
-        for e, W in zip(used, weights):
-            E = np.linalg.solve(pose(x, e.i), pose(x, e.j)) @ np.linalg.inv(e.transformation)
-            out.append(W @ np.concatenate([Rotation.from_matrix(E[:3, :3]).as_rotvec(), E[:3, 3]]))
-        return np.concatenate(out)
-
-    # each edge's 6 residuals depend on its two poses only: the sparsity makes finite differences cost a few
-    # residual evaluations per step instead of one per parameter (hundreds of scans)
-    sparsity = np.zeros((6 * len(used), 6 * len(free)), dtype=bool)
-    for n, e in enumerate(used):
-        for k in {e.i, e.j} & col.keys():
-            sparsity[6 * n:6 * n + 6, col[k]:col[k] + 6] = True
-    sol = least_squares(residuals, np.zeros(6 * len(free)), method="trf", x_scale="jac", xtol=1e-12,
-                        ftol=1e-12, gtol=1e-12, max_nfev=200, jac_sparsity=sparsity)
-    return [pose(sol.x, k) if p is not None else None for k, p in enumerate(poses)]
-
-
 def _map(map_fn, tasks, fn=_edge_task):
     return list(map(fn, tasks)) if map_fn is None else list(map_fn(fn, tasks))
 
@@ -219,29 +225,6 @@ def loop_candidates(poses, clouds, done, per_scan: int = LOOP_CANDIDATES) -> lis
                       if j > i + 2 and (i, j) not in done)
         out |= {(i, j) for d, j in near[:per_scan] if d < radius[i] + radius[j]}
     return sorted(out)
-
-
-def _edge_residual(poses, e: Edge) -> tuple[float, float]:
-    E = np.linalg.solve(poses[e.i], poses[e.j]) @ np.linalg.inv(e.transformation)
-    return float(rotation_angle_deg(E[:3, :3])), float(np.linalg.norm(E[:3, 3]))
-
-
-def _solve(n: int, edges: list[Edge], reference: int, voxel: float):
-    """Spanning-tree start, least squares, then drop the kept edge the solution disagrees with most (beyond
-    the cycle tolerances) and solve again, until every kept edge agrees: cycles longer than triangles."""
-    while True:
-        poses = _optimise(_spanning_poses(n, edges, reference), edges, reference)
-        off = {}
-        for k, e in enumerate(edges):
-            if e.kept and poses[e.i] is not None:
-                rot, trans = _edge_residual(poses, e)
-                if rot > CYCLE_ROTATION_DEG or trans > CYCLE_VOXELS * voxel:
-                    off[k] = rot / CYCLE_ROTATION_DEG + trans / (CYCLE_VOXELS * voxel)
-        if not off:
-            return poses, edges
-        k = max(off, key=lambda k: (off[k], -k))
-        edges = list(edges)
-        edges[k] = replace(edges[k], kept=False, reason="disagrees with the optimised graph")
 
 
 def register_many(clouds,
@@ -286,14 +269,14 @@ def register_many(clouds,
     def task(i, j):
         return i, j, scans[j], scans[i], voxel_size, options
 
-    t_edges = time.perf_counter()
+    t_edges, tol = time.perf_counter(), (CYCLE_ROTATION_DEG, CYCLE_VOXELS * voxel_size)
     edges = _cycle_check(_map(map_fn, [task(i, j) for i, j in candidate_pairs(n, pairs)]), voxel_size, reference)
     if isinstance(pairs, str) and pairs == "sequential":  # loop closures near the first solution, then all again
         fine = [s.fine for s in scans]
-        loops = loop_candidates(_solve(n, edges, reference, voxel_size)[0], fine, {(e.i, e.j) for e in edges})
+        loops = loop_candidates(solve_graph(n, edges, reference, *tol)[0], fine, {(e.i, e.j) for e in edges})
         edges = _cycle_check(edges + _map(map_fn, [task(i, j) for i, j in loops]), voxel_size, reference)
     t_graph = time.perf_counter()
-    poses, edges = _solve(n, edges, reference, voxel_size)
+    poses, edges = solve_graph(n, edges, reference, *tol)
     messages = {}
     for k in range(n):
         if poses[k] is None:
