@@ -248,6 +248,8 @@ def run_scene(scene: str):
                _row(scene, "Open3D multiway tutorial", err_o3d,
                     [(i, j, T, True) for (i, j), T in o3d_edges.items()], reference, voxel, o3d_seconds, t_o3d,
                     unit)]
+    summary[0].append(f"{t_ours / t_o3d:.2f}")  # total time over Open3D's, same run
+    summary[1].append("1.00")
     per_scan = [[scene, name, _fmt(a[0]), _fmt(a[1], *unit), _fmt(b[0]), _fmt(b[1], *unit), _fmt(c[0]),
                  _fmt(c[1], *unit)] for name, a, b, c in zip(names, err_ours, err_o3d, err_ref)]
     go_poses, t_go = open3d_on_our_edges(ours, voxel)
@@ -278,10 +280,12 @@ def main(argv=None) -> int:
         "Command: `python benchmarks/multiway.py`.  Errors of each scan's absolute pose (scan -> frame of scan 0) "
         "against GT; translation in mm (bunny) or cm.  Edges: every pair; an edge is correct within 2 deg and 1 "
         "voxel of the ICP-from-GT edge (GT where that finds no overlap).  Open3D's edges all enter its graph (its "
-        "line process weighs them).  Seconds: wall clock on "
-        "a shared 2-core machine (noisy).",
+        "line process weighs them).  qreg3d's s / edge leaves out each scan's once-only work (`prepare_scan`: its "
+        "front end and ICP cloud), which its total includes; Open3D's edges redo both scans' FPFH each.  Seconds: "
+        "wall clock on a shared 2-core machine (noisy).",
         markdown_table(["scene", "pipeline", "max rot err (deg)", "max trans err", "unregistered",
-                        "correct edges kept", "wrong edges rejected", "s / edge (median)", "total s"], summary),
+                        "correct edges kept", "wrong edges rejected", "s / edge (median)", "total s",
+                        "total / Open3D's"], summary),
         "## Per scan\n\n\"ICP from GT\": the same graph with every edge's ICP started from the GT pose instead of "
         "Q-REG's, i.e. the error of the data's own best alignment against the GT file (nonzero where GT is off).",
         markdown_table(["scene", "scan", "qreg3d rot (deg)", "qreg3d trans", "Open3D rot (deg)", "Open3D trans",
