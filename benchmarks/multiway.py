@@ -29,7 +29,7 @@ from qreg3d.data.threedmatch import read_gt_log
 from qreg3d.estimators.open3d_feature_ransac import open3d_feature_ransac
 from qreg3d.multiway import CYCLE_ROTATION_DEG, CYCLE_VOXELS, register_many
 
-__all__ = ["SCENES", "load_scene", "open3d_multiway"]
+__all__ = ["SCENES", "load_scene", "open3d_multiway", "rigid"]
 
 SCENES = {"bunny": 0.003, "redkitchen": 0.05, "kitti": 0.3}  # scene -> feature voxel
 
@@ -64,8 +64,20 @@ def _kitti():
 
 
 def load_scene(name: str):
-    """(scan names, clouds [(N_k, 3)], GT poses [(4, 4) scan k -> frame of scan 0])."""
-    return {"bunny": _bunny, "redkitchen": _redkitchen, "kitti": _kitti}[name]()
+    """(scan names, clouds [(N_k, 3)], GT poses [(4, 4) scan k -> frame of scan 0], each a rigid motion)."""
+    names, clouds, gt = {"bunny": _bunny, "redkitchen": _redkitchen, "kitti": _kitti}[name]()
+    return names, clouds, [rigid(G) for G in gt]
+
+
+def rigid(T):
+    """(4, 4) T with its 3x3 block replaced by the nearest rotation (SVD).  Redkitchen's gt.log blocks are not
+    rotations (det 0.99993 for fragment 4 down to 0.99941 for 34): the geodesic "error" of such a block against
+    itself is 0.7-2.0 deg, of its nearest rotation against it 0.5-1.4 deg (docs/multiway.md).  Bunny, KITTI:
+    changes below 1e-6."""
+    U, _, Vt = np.linalg.svd(T[:3, :3])
+    out = np.array(T, dtype=np.float64)
+    out[:3, :3] = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+    return out
 
 
 def _pose_errors(poses, gt):

@@ -55,6 +55,18 @@ def _icps(src, tgt, normals, G, voxel):
     return T, U
 
 
+def _cycles(edges, names):
+    """Rows (triangle, closure 'deg / cm') of the triangles of ``edges`` {(i, j): (T j -> i, fitness)} whose three
+    edges have fitness >= 0.05."""
+    ok = {k: T for k, (T, fit) in edges.items() if fit >= 0.05}
+    rows = []
+    for a, b, c in itertools.combinations(sorted({x for k in ok for x in k}), 3):
+        if (a, b) in ok and (b, c) in ok and (a, c) in ok:
+            D = np.linalg.solve(ok[a, c], ok[a, b] @ ok[b, c])
+            rows.append([f"{names[a]}-{names[b]}-{names[c]}", _off(D, np.eye(4))])
+    return rows
+
+
 def _benchmarks(names):
     """(i, j) -> "3DMatch" / "3DLoMatch" / "both" for the pairs with a gt.log entry, by fragment id."""
     root, out = require_data("3dmatch"), {}
@@ -76,25 +88,35 @@ def main(argv=None) -> int:
     edges = {(e.i, e.j): e for e in res.edges}
     fine = [voxel_downsample(c, voxel / 4) for c in clouds]
     trees, normals = [cKDTree(f) for f in fine], [point_normals(f) for f in fine]
-    rows = []
+    rows, from_gt = [], {}
     for (i, j), bench in _benchmarks(names).items():
         G = np.linalg.inv(gt[i]) @ gt[j]
         T, U = _icps(fine[j], fine[i], normals[i], G, voxel)
         fit = [_overlap(fine[j], trees[i], X, args.radius) for X in (G, T)]
+        from_gt[i, j] = T, fit[1][0]
         e, P = edges[i, j], res.poses
         graph = "-" if P[i] is None or P[j] is None else np.linalg.solve(P[i], P[j])
-        rows.append([f"{names[i]}-{names[j]}", bench, f"{fit[0][0]:.3f} / {100 * fit[0][1]:.2f}", _off(T, G),
+        shift = np.linalg.norm(transform_points(T, fine[j]) - transform_points(G, fine[j]), axis=1)
+        rows.append([f"{names[i]}-{names[j]}", bench, f"{fit[0][0]:.3f} / {100 * fit[0][1]:.2f}",
+                     f"{_off(T, G)} / {100 * np.sqrt(np.mean(shift**2)):.1f}",
                      f"{fit[1][0]:.3f} / {100 * fit[1][1]:.2f}", _off(U, G), _off(T, U),
                      f"{'kept' if e.kept else 'rejected'} {_off(e.transformation, G)}",
                      "-" if isinstance(graph, str) else _off(graph, G),
                      "-" if isinstance(graph, str) else "{:.3f} / {:.2f}".format(
                          *np.multiply(_overlap(fine[j], trees[i], graph, args.radius), (1, 100)))])
+    cycles = _cycles(from_gt, names)
     text = "\n\n".join([
         "# Redkitchen edge by edge: ICP from GT, ours and Open3D's, and register_many's edges (same run)\n\n"
         f"Command: `python benchmarks/multiway_gt_edges.py`.  Clouds at voxel / 4 = {voxel / 4:g} m; overlap = "
-        f"fitness / RMSE (cm) within {args.radius:g} m; deviations `deg / cm` from the gt.log pose (j -> i).",
-        markdown_table(["pair", "gt.log", "overlap at GT", "our ICP from GT", "overlap there", "Open3D ICP from GT",
-                        "ours vs Open3D", "register_many edge", "solved graph (rel.)", "overlap at graph"], rows)])
+        f"fitness / RMSE (cm) within {args.radius:g} m; deviations `deg / cm` from the gt.log pose (j -> i; its 3x3 block made a rotation, "
+        "`multiway.rigid`).",
+        markdown_table(["pair", "gt.log", "overlap at GT", "our ICP from GT (deg / cm / RMS point shift cm)",
+                        "overlap there", "Open3D ICP from GT",
+                        "ours vs Open3D", "register_many edge", "solved graph (rel.)", "overlap at graph"], rows),
+        "## Do the ICP-from-GT edges agree with each other?\n\nEvery triangle of pairs whose ICP from GT finds "
+        "overlap there (fitness >= 0.05): the motion `T_ac^-1 T_ab T_bc` around it (the GT edges close exactly: "
+        "they come from one pose per fragment).",
+        markdown_table(["triangle", "closure (deg / cm)"], cycles)])
     print(text)
     Path(args.out).write_text(text + "\n")
     return 0
