@@ -293,3 +293,17 @@ def test_sequential_adds_loop_closures_near_the_first_solution(room):
     assert any(e.kept for e in res.edges if (e.i, e.j) in loops)
     rot, trans = _max_errors(res.poses, gt)
     assert rot < 0.5 and trans < 0.02
+
+
+def test_prepared_scans_give_the_pose_of_raw_ones_and_must_match_the_settings(room):
+    from qreg3d.frontend.clouds import prepare_cloud
+
+    clouds = room[0]
+    raw = register_clouds(clouds[1], clouds[0], voxel_size=VOXEL)
+    prepared = [prepare_cloud(c, VOXEL) for c in clouds[:2]]
+    again = register_clouds(prepared[1], prepared[0], voxel_size=VOXEL)
+    assert raw.transformation.tobytes() == again.transformation.tobytes() and raw.confidence == again.confidence
+    with pytest.raises(ValueError, match="target: prepared with"):
+        register_clouds(clouds[1], prepared[0], voxel_size=2 * VOXEL)
+    with pytest.raises(ValueError, match="source: prepared with"):
+        register_clouds(prepared[1], clouds[0], voxel_size=VOXEL, orient_voxels=None)
