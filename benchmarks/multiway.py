@@ -29,7 +29,7 @@ from qreg3d.data.threedmatch import read_gt_log
 from qreg3d.estimators.open3d_feature_ransac import open3d_feature_ransac
 from qreg3d.multiway import CYCLE_ROTATION_DEG, CYCLE_VOXELS, register_many
 
-__all__ = ["SCENES", "load_scene", "open3d_multiway"]
+__all__ = ["SCENES", "load_scene", "open3d_multiway", "rigid"]
 
 SCENES = {"bunny": 0.003, "redkitchen": 0.05, "kitti": 0.3}  # scene -> feature voxel
 
@@ -64,8 +64,20 @@ def _kitti():
 
 
 def load_scene(name: str):
-    """(scan names, clouds [(N_k, 3)], GT poses [(4, 4) scan k -> frame of scan 0])."""
-    return {"bunny": _bunny, "redkitchen": _redkitchen, "kitti": _kitti}[name]()
+    """(scan names, clouds [(N_k, 3)], GT poses [(4, 4) scan k -> frame of scan 0], each a rigid motion)."""
+    names, clouds, gt = {"bunny": _bunny, "redkitchen": _redkitchen, "kitti": _kitti}[name]()
+    return names, clouds, [rigid(G) for G in gt]
+
+
+def rigid(T):
+    """(4, 4) T with its 3x3 block replaced by the nearest rotation (SVD).  Redkitchen's gt.log blocks are not
+    rotations (det 0.99993 for fragment 4 down to 0.99941 for 34): the geodesic "error" of such a block against
+    itself is 0.7-2.0 deg, of its nearest rotation against it 0.5-1.4 deg (docs/multiway.md).  Bunny, KITTI:
+    changes below 1e-6."""
+    U, _, Vt = np.linalg.svd(T[:3, :3])
+    out = np.array(T, dtype=np.float64)
+    out[:3, :3] = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+    return out
 
 
 def _pose_errors(poses, gt):
@@ -140,14 +152,17 @@ def open3d_multiway(clouds, voxel):
 def gt_icp_map(gt):
     """A ``map_fn`` for register_many whose edges are ICP (the same schedule) started from the GT pose instead
     of Q-REG's: where the data's best alignment is (3DMatch's gt.log is off it by up to 2 deg on redkitchen)."""
-    from qreg3d.multiway import ICP_SCHEDULE, Edge
+    from qreg3d.multiway import ICP_SCHEDULE, Edge, prepare_scan
     from qreg3d.icp import icp
 
     def run(fn, tasks):
-        for i, j, _, _, fine_source, fine_target, normals, voxel, _ in tasks:
+        if fn is prepare_scan:  # each scan's own work, as in register_many
+            yield from map(fn, tasks)
+            return
+        for i, j, source, target, voxel, _ in tasks:
             start, T = time.perf_counter(), np.linalg.inv(gt[i]) @ gt[j]
             for f in ICP_SCHEDULE:
-                out = icp(fine_source, fine_target, T, max_distance=f * voxel, target_normals=normals)
+                out = icp(source.fine, target.fine, T, max_distance=f * voxel, target_normals=target.normals)
                 T = out.transformation
             ok = out.fitness >= 0.05
             yield Edge(i, j, T, 1.0, out.fitness, out.information, ok, "" if ok else "no overlap",
@@ -189,10 +204,10 @@ def open3d_on_our_edges(result, voxel):
     Returns (poses, seconds)."""
     import open3d as o3d
 
-    from qreg3d.multiway import _spanning_poses
+    from qreg3d.posegraph import spanning_poses
 
     reg = o3d.pipelines.registration
-    start_poses = _spanning_poses(len(result.poses), result.edges, result.reference)
+    start_poses = spanning_poses(len(result.poses), result.edges, result.reference)
     graph = reg.PoseGraph()
     for P in start_poses:
         graph.nodes.append(reg.PoseGraphNode(np.eye(4) if P is None else P))
@@ -245,6 +260,8 @@ def run_scene(scene: str):
                _row(scene, "Open3D multiway tutorial", err_o3d,
                     [(i, j, T, True) for (i, j), T in o3d_edges.items()], reference, voxel, o3d_seconds, t_o3d,
                     unit)]
+    summary[0].append(f"{t_ours / t_o3d:.2f}")  # total time over Open3D's, same run
+    summary[1].append("1.00")
     per_scan = [[scene, name, _fmt(a[0]), _fmt(a[1], *unit), _fmt(b[0]), _fmt(b[1], *unit), _fmt(c[0]),
                  _fmt(c[1], *unit)] for name, a, b, c in zip(names, err_ours, err_o3d, err_ref)]
     go_poses, t_go = open3d_on_our_edges(ours, voxel)
@@ -275,10 +292,12 @@ def main(argv=None) -> int:
         "Command: `python benchmarks/multiway.py`.  Errors of each scan's absolute pose (scan -> frame of scan 0) "
         "against GT; translation in mm (bunny) or cm.  Edges: every pair; an edge is correct within 2 deg and 1 "
         "voxel of the ICP-from-GT edge (GT where that finds no overlap).  Open3D's edges all enter its graph (its "
-        "line process weighs them).  Seconds: wall clock on "
-        "a shared 2-core machine (noisy).",
+        "line process weighs them).  qreg3d's s / edge leaves out each scan's once-only work (`prepare_scan`: its "
+        "front end and ICP cloud), which its total includes; Open3D's edges redo both scans' FPFH each.  Seconds: "
+        "wall clock on a shared 2-core machine (noisy).",
         markdown_table(["scene", "pipeline", "max rot err (deg)", "max trans err", "unregistered",
-                        "correct edges kept", "wrong edges rejected", "s / edge (median)", "total s"], summary),
+                        "correct edges kept", "wrong edges rejected", "s / edge (median)", "total s",
+                        "total / Open3D's"], summary),
         "## Per scan\n\n\"ICP from GT\": the same graph with every edge's ICP started from the GT pose instead of "
         "Q-REG's, i.e. the error of the data's own best alignment against the GT file (nonzero where GT is off).",
         markdown_table(["scene", "scan", "qreg3d rot (deg)", "qreg3d trans", "Open3D rot (deg)", "Open3D trans",

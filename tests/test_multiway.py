@@ -3,6 +3,7 @@
 and the real bunny scans (skipped without shared/data)."""
 from __future__ import annotations
 
+import importlib.util
 import os
 import subprocess
 import sys
@@ -17,6 +18,7 @@ from qreg3d import register_clouds, register_many  # noqa: E402
 from qreg3d.data.synthetic import make_scene, render_scan  # noqa: E402
 from qreg3d.geometry import rotation_error_deg  # noqa: E402
 from qreg3d.icp import icp, se3_exp  # noqa: E402
+from qreg3d.multiway import prepare_scan  # noqa: E402
 
 DATA = Path(os.environ.get("QREG3D_DATA", Path(__file__).resolve().parents[1].parent / "shared" / "data"))
 VOXEL = 0.08
@@ -43,6 +45,9 @@ def room():
     cache = {}
 
     def record(fn, tasks):
+        if fn is prepare_scan:  # each scan's own work: not an edge
+            yield from map(fn, tasks)
+            return
         for t in tasks:
             cache[t[0], t[1]] = fn(t)
             yield cache[t[0], t[1]]
@@ -55,6 +60,9 @@ def _replay(cache, wrong=()):
     """A map_fn that returns the recorded edges, those in ``wrong`` with a wrong pose (still confident): edge
     (i, j) moved by WRONG^(i + 1), so that no two wrong edges agree on a pose."""
     def run(fn, tasks):
+        if fn is prepare_scan:
+            yield from map(fn, tasks)
+            return
         for t in tasks:
             e = cache[t[0], t[1]]
             bad = np.linalg.matrix_power(WRONG, e.i + 1)
@@ -231,14 +239,50 @@ def test_view_merged_scans_serves_one_cloud_per_registered_scan(room):
     assert c.shape == (4, 3) and len({tuple(x) for x in c}) == 4
 
 
-def test_process_pool_gives_the_same_poses(room):
+@pytest.fixture(scope="module")
+def three(room):
+    """The first 3 scans, edges (0, 1), (1, 2), in this process with the built-in map."""
+    return room[0][:3], register_many(room[0][:3], VOXEL, pairs=[(0, 1), (1, 2)])
+
+
+def test_process_pool_gives_the_same_poses(three):
     from concurrent.futures import ProcessPoolExecutor
 
-    clouds = room[0][:3]
-    here = register_many(clouds, VOXEL, pairs=[(0, 1), (1, 2)])
+    clouds, here = three
     with ProcessPoolExecutor(2) as pool:
         there = register_many(clouds, VOXEL, pairs=[(0, 1), (1, 2)], map_fn=pool.map)
     assert np.stack(here.poses).tobytes() == np.stack(there.poses).tobytes()
+
+
+def test_dask_gives_the_same_poses(three):
+    distributed = pytest.importorskip("distributed", reason="the dask extra (pip install 'qreg3d[dask]') is absent")
+    clouds, here = three
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None) as c, \
+            distributed.Client(c) as client:
+        def dask_map(fn, tasks):  # results in task order
+            return client.gather(client.map(fn, tasks, pure=False))
+
+        there = register_many(clouds, VOXEL, pairs=[(0, 1), (1, 2)], map_fn=dask_map)
+    assert np.stack(here.poses).tobytes() == np.stack(there.poses).tobytes()
+
+
+def test_cli_progress_bar_over_the_edges_leaves_the_poses_alone(room, tmp_path, capsys):
+    from qreg3d.cli import main
+    from qreg3d.data.io import write_points
+
+    paths = [str(tmp_path / f"s{k}.npy") for k in range(3)]
+    for p, c in zip(paths, room[0][:3]):
+        write_points(p, c)
+    args = ["register-many", *paths, "--voxel-size", str(VOXEL), "--pairs", "sequential"]
+    assert main([*args, "-o", str(tmp_path / "quiet.txt"), "--no-progress"]) == 0
+    assert "edge" not in capsys.readouterr().err
+    assert main([*args, "-o", str(tmp_path / "bar.txt"), "--progress", "bar", "--workers", "2"]) == 0
+    err = capsys.readouterr().err
+    if importlib.util.find_spec("tqdm") is not None:
+        assert "edges: 100%" in err and "3/3" in err and "scans: 100%" in err, err[-500:]
+    else:  # no tqdm: a line per edge instead
+        assert "edge 3/3" in err
+    assert (tmp_path / "bar.txt").read_text() == (tmp_path / "quiet.txt").read_text()  # %.17g: bit for bit
 
 
 def test_sequential_adds_loop_closures_near_the_first_solution(room):
@@ -249,3 +293,17 @@ def test_sequential_adds_loop_closures_near_the_first_solution(room):
     assert any(e.kept for e in res.edges if (e.i, e.j) in loops)
     rot, trans = _max_errors(res.poses, gt)
     assert rot < 0.5 and trans < 0.02
+
+
+def test_prepared_scans_give_the_pose_of_raw_ones_and_must_match_the_settings(room):
+    from qreg3d.frontend.clouds import prepare_cloud
+
+    clouds = room[0]
+    raw = register_clouds(clouds[1], clouds[0], voxel_size=VOXEL)
+    prepared = [prepare_cloud(c, VOXEL) for c in clouds[:2]]
+    again = register_clouds(prepared[1], prepared[0], voxel_size=VOXEL)
+    assert raw.transformation.tobytes() == again.transformation.tobytes() and raw.confidence == again.confidence
+    with pytest.raises(ValueError, match="target: prepared with"):
+        register_clouds(clouds[1], prepared[0], voxel_size=2 * VOXEL)
+    with pytest.raises(ValueError, match="source: prepared with"):
+        register_clouds(prepared[1], clouds[0], voxel_size=VOXEL, orient_voxels=None)

@@ -232,8 +232,8 @@ def count_block(h, c, thr2, w32, support, rows=None):
     add = np.zeros(len(idx))
     w = np.empty(0, np.float32) if w32 is None else np.ascontiguousarray(w32, dtype=np.float32)
     h, c = np.ascontiguousarray(h, dtype=np.float32), np.ascontiguousarray(c, dtype=np.float32)
-    if h.shape[1] != 17 or c.shape[0] != 17:
-        raise ValueError(f"count_block needs the 17-term features, got h {h.shape}, c {c.shape}")
+    # An internal invariant, not input validation: scoring always builds 17-term features (the kernel reads 17).
+    assert h.shape[1] == 17 and c.shape[0] == 17, f"count_block: h {h.shape}, c {c.shape}"
     _modules().expanded_counts(h, c, np.float32(thr2), idx, w, add)
     support[idx] += add
 
