@@ -81,7 +81,7 @@ def _breakdown(features, pr, voxel, model):
     """Seconds of the front end's pieces on one pair (the same calls in the old and the new code)."""
     import inspect
 
-    from qreg3d.frontend import features as feats
+    from qreg3d import frontend as feats
 
     if features == "fpfh":
         (s, t), _ = _timed(feats.feature_points, pr.source, pr.target, voxel, 10, "FPFH")

@@ -26,7 +26,7 @@ from _common import markdown_table, require_data
 from qreg3d.core import kernels
 from qreg3d.data import load_3dmatch_all
 from qreg3d.data.synthetic import correspondences_from_ground_truth
-from qreg3d.frontend.clouds import fpfh_correspondences
+from qreg3d.frontend.matching import fpfh_correspondences
 from qreg3d.lab import metrics
 from qreg3d.lab.bench import split_methods
 from qreg3d.lab.bench.pairs import register_pair

@@ -14,6 +14,7 @@ whether the pose is correct.  Used by ``benchmarks/trust_suite.py`` and tests/te
 """
 from __future__ import annotations
 
+import importlib.util
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -113,7 +114,7 @@ def _gt_matches(pair_source, pair_target, T, K, ratio, seed, radius):
 
 
 def _fpfh_matches(source, target, voxel):
-    from ..frontend.clouds import fpfh_correspondences
+    from ..frontend.matching import fpfh_correspondences
 
     s, t, c, _ = fpfh_correspondences(source, target, voxel)
     return s[c[:, 0]], t[c[:, 1]]
@@ -125,10 +126,10 @@ def _pair_cases(prefix, group_prefix, split, src, tgt, T, *, ratios, K, radius, 
     make = lambda suffix, group, pq, gt=T: TrustCase(  # noqa: E731
         f"{prefix}/{suffix}", f"{group_prefix}-{group}", split, src, tgt, pq[0], pq[1], gt, success, ev)
     out = []
-    if with_fpfh:
+    if with_fpfh and importlib.util.find_spec("open3d") is not None:  # FPFH cases need Open3D
         try:
             out.append(make("fpfh", "fpfh", _fpfh_matches(src, tgt, fpfh_voxel)))
-        except (ImportError, ValueError):  # no Open3D, or too few points for FPFH
+        except ValueError:  # too few points for FPFH (an ImportError here is a bug: it once hid every FPFH case)
             pass
     for r in ratios:
         try:

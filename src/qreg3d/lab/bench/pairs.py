@@ -42,7 +42,7 @@ def make_correspondences(cfg: BenchConfig, pair, index: int):
                                                  match_radius=radius)
         return pair.source[c[:, 0]], pair.target[c[:, 1]], None
     if cfg.correspondences == "fpfh":
-        from ...frontend.clouds import fpfh_correspondences
+        from ...frontend.matching import fpfh_correspondences
 
         src, tgt, c, scores = fpfh_correspondences(pair.source, pair.target, feature_voxel(cfg, pair))
         return src[c[:, 0]], tgt[c[:, 1]], scores if cfg.use_scores else None
