@@ -86,3 +86,13 @@ def test_profile_cost_is_monotone_and_one_at_tau():
     c = profile_cost(x)
     assert c[0] == 0 and np.all(np.diff(c) >= 0) and np.all(c[x >= 1] == 1)
     assert profile_cost(np.array(1 / 16)) == pytest.approx((1 / 16 + 1 / 4 + 1) / 3)
+
+
+def test_profile_support_weighs_a_true_inlier_near_one_and_a_chance_one_low():
+    from qreg3d.core.support import profile_support
+
+    p = np.zeros((3, 3))
+    q = np.array([[0.0, 0.0, 0.01], [0.0, 0.0, 0.09], [0.0, 0.0, 0.2]])  # tau = 0.1: inside, near tau, outside
+    s = [profile_support(np.eye(3), np.zeros(3), p[i:i + 1], q[i:i + 1], 0.1) for i in range(3)]
+    assert s[0] > 0.9 and 0 < s[1] < 0.1 and s[2] == 0
+    assert profile_support(np.eye(3), np.zeros(3), p, q, 0.1, weights=[2.0, 0.0, 1.0]) == pytest.approx(2 * s[0])

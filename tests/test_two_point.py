@@ -119,19 +119,23 @@ def test_qreg_with_two_point_hypotheses_registers(room, mode):
     np.testing.assert_array_equal(res.transformation, again.transformation)
 
 
-@pytest.mark.parametrize("method", ["qreg", "q"])
-def test_two_point_gate(room, method):
-    # 50 true matches of 1000: the found pose has more support than a gate of 10, less than one of 1000
+@pytest.mark.parametrize("method, gate", [("qreg", "count"), ("qreg", "profile"), ("q", "count"), ("q", "profile")])
+def test_two_point_gate(room, method, gate):
+    # 50 true matches of 1000: the found pose has more support (count or profile) than a gate of 10, less than
+    # one of 1000
     pair, corr = room
-    skipped = qreg3d.register(pair.source, pair.target, corr, method=method, two_point="anchors", two_point_below=10)
+    opts = dict(method=method, two_point="anchors", two_point_gate=gate)
+    skipped = qreg3d.register(pair.source, pair.target, corr, two_point_below=10, **opts)
     assert "two_point_hypotheses" not in skipped.diagnostics
     plain = qreg3d.register(pair.source, pair.target, corr, method=method, two_point="off")
     np.testing.assert_array_equal(skipped.transformation, plain.transformation)
-    ran = qreg3d.register(pair.source, pair.target, corr, method=method, two_point="anchors", two_point_below=1000,
-                          two_point_anchors=32)
+    ran = qreg3d.register(pair.source, pair.target, corr, two_point_below=1000, two_point_anchors=32, **opts)
     assert ran.diagnostics["two_point_hypotheses"] > 0
     # q returns an unrefined hypothesis: a few degrees off, as plain q's own
     assert rotation_error(ran.rotation, pair.transformation[:3, :3]) < (2.0 if method == "qreg" else 5.0)
+    if method == "qreg" and gate == "profile":  # the pick between the two LO poses is by profile support
+        d = ran.diagnostics
+        assert d["two_point_used"] == (d["two_point_profile_support"] > d["lo_profile_support"])
 
 
 def test_off_adds_no_hypotheses(room):
@@ -154,6 +158,7 @@ def test_bad_pairs_and_two_point_options_name_the_problem():
     for opt, what in ((dict(two_point_anchors=-1), "two_point_anchors must be an integer >= 0"),
                       (dict(two_point_anchors=1.5), "two_point_anchors must be an integer >= 0"),
                       (dict(two_point_neighbours=-3), "two_point_neighbours must be an integer >= 0"),
-                      (dict(two_point_below=float("nan")), "two_point_below must be a number >= 0")):
+                      (dict(two_point_below=float("nan")), "two_point_below must be a number >= 0"),
+                      (dict(two_point_gate="normals"), "two_point_gate must be one of count, profile")):
         with pytest.raises(ValueError, match=what):
             qreg3d.register(x, x, c, method="qreg", **opt)

@@ -23,7 +23,8 @@ import numpy as np
 from . import scoring
 from .scoring import PoseResiduals, Scores, truncated_cost
 
-__all__ = ["NormalGatedResiduals", "distance_polish", "normal_agreement", "score_hypotheses_normals"]
+__all__ = ["NormalGatedResiduals", "distance_polish", "normal_agreement", "profile_support",
+           "score_hypotheses_normals"]
 
 
 PROFILE_SCALES = (1.0, 0.5, 0.25)  # fractions of tau of the support profile (docs/quality.md)
@@ -47,9 +48,28 @@ def normal_agreement(R, n_p, n_q, cos_min: float):
     return np.abs(np.reshape(R, (-1, 9)) @ _normal_columns(n_p, n_q)) >= cos_min
 
 
+def profile_support(R, t, p, q, threshold: float, weights=None) -> float:
+    """Support profile of one pose: each match within tau counts ``1 - profile_cost(r^2 / tau^2)`` (~0.5-1 for a
+    true inlier, ~0.2 for a chance one spread over the tau ball), so it does not grow with tau as a count does.
+
+    Args: R (3, 3), t (3,) pose source -> target; p, q (K, 3) matched points; threshold: tau;
+        weights: optional (K,) match weights.
+    Returns: the (weighted) profile support, float.
+
+    Example:
+        >>> import numpy as np
+        >>> p = np.random.default_rng(0).normal(size=(20, 3))
+        >>> profile_support(np.eye(3), np.zeros(3), p, p, 0.1)
+        20.0
+    """
+    x = np.sum((np.asarray(p) @ np.asarray(R).T + t - q) ** 2, axis=1) / threshold**2
+    inl = np.where(x < 1, 1 - profile_cost(x), 0.0)
+    return float(inl.sum() if weights is None else inl @ np.asarray(weights, dtype=np.float64))
+
+
 class NormalGatedResiduals:
     """Squared residuals ``|R_s p_i + t_s - q_i|^2`` (S, K), ``inf`` where match i's normals disagree under R_s
-    (:func:`normal_agreement`): a drop-in for :class:`qreg3d.core.scoring.PoseResiduals` in the local
+    (:func:`normal_agreement`; ``cos_min=None``: no normal test): a drop-in for :class:`qreg3d.core.scoring.PoseResiduals` in the local
     optimisation, so a disagreeing match is an outlier at every threshold and costs tau^2.  With ``threshold``
     (the support profile), a residual below it becomes ``tau^2 profile_cost(r^2 / tau^2)`` (monotone, the same
     inliers at tau, r^2 itself beyond it), so the MSAC costs the LO compares are the profile's.
@@ -68,7 +88,8 @@ class NormalGatedResiduals:
         if self.threshold is not None:
             tau2 = self.threshold**2
             r2 = np.where(r2 < tau2, tau2 * profile_cost(r2 / tau2), r2)
-        r2[np.abs(R.reshape(-1, 9) @ self.columns) < self.cos_min] = np.inf
+        if self.cos_min is not None:
+            r2[np.abs(R.reshape(-1, 9) @ self.columns) < self.cos_min] = np.inf
         return r2
 
 

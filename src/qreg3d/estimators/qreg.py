@@ -14,7 +14,8 @@ from ..core.hypotheses import (PAIR_SIGNS, PROPER_SIGNS, consistent_spectra, dis
                           hypotheses_from_oriented_pairs, oriented_pair_consistency)
 from ..core.refine import LocalOptimisationOptions, multi_start_local_optimisation
 from ..core.scoring import Scores, score_hypotheses
-from ..core.support import NormalGatedResiduals, distance_polish, score_hypotheses_normals
+from ..core.support import (NormalGatedResiduals, distance_polish, profile_support,
+                            score_hypotheses_normals)
 from ..core.surface import curvature_frames, fit_local_quadrics, local_frames, orient_axes_by_moments, pca_frames
 from .base import Estimate, Problem, options_with_defaults, timed
 
@@ -54,14 +55,17 @@ class QRegOptions(LocalOptimisationOptions):
             best one-point hypothesis) has less support than this (inliers; weights divided by their maximum);
             then the LO runs again from both kinds of hypotheses and the lower MSAC cost wins.  Above it the
             one-point search has found the pose and the pairs only cost time (docs/quality.md); ``inf``: always.
+        two_point_gate: with ``support="distance"``, "count" (the gate above, the lower MSAC cost wins) or
+            "profile": the gate compares the LO pose's support profile (:func:`qreg3d.core.support.profile_support`,
+            which a wrong pose's chance inliers barely raise at any tau) with 0.6 x ``two_point_below``; the second
+            LO picks its start and accepts refits by the profile's cost, and the higher profile support wins
+            (docs/quality.md).  ``q`` and the normal supports keep "count".
         support: what counts as an inlier wherever support decides between poses (hypothesis scoring, the
             local optimisation's inlier sets and MSAC costs, the two-point gate): "distance" (the paper's, section
             3.3: residual below the threshold) or "normals" (also ``|n_q . R n_p| >= cos(support_angle)`` for
             the two quadric normals; :mod:`qreg3d.core.support`, measured in benchmarks/thresholds.py,
             docs/quality.md) or "normals-profile" (as "normals", and every support and cost is the support profile over
-            tau, tau / 2, tau / 4: :func:`qreg3d.core.support.profile_cost`).  The default stays "distance":
-            "normals-profile" lifts 0.2 % inliers at 10 cm but loses a pair at 7.5 cm and is ~2x slower where
-            the two-point gate now fires (docs/quality.md).
+            tau, tau / 2, tau / 4: :func:`qreg3d.core.support.profile_cost`); not the default (docs/quality.md).
         support_angle: degrees, the normal agreement of ``support="normals"``.
         support_gate_share: with normal support, ``two_point_below`` and ``lo_anchored_below`` are multiplied
             by this (the share of true inliers whose normals pass the test, docs/quality.md), so the gates fire
@@ -80,6 +84,7 @@ class QRegOptions(LocalOptimisationOptions):
     two_point_anchors: int = 512
     two_point_neighbours: int = 12
     two_point_below: float = 20.0
+    two_point_gate: str = "count"
     support: str = "distance"
     support_angle: float = 30.0
     support_gate_share: float = 0.65
@@ -88,6 +93,8 @@ class QRegOptions(LocalOptimisationOptions):
 
 TWO_POINT_MODES = ("off", "neighbours", "anchors", "both")
 SUPPORT_MODES = ("distance", "normals", "normals-profile")
+TWO_POINT_GATES = ("count", "profile")
+PROFILE_GATE_SHARE = 0.6  # two_point_gate="profile": gate at 0.6 x two_point_below = 12 (docs/quality.md)
 TWO_POINT_MIN_LENGTH = 4.0  # pair length in thresholds: d = p_j - p_i to a few degrees with ~1 cm noise
 TWO_POINT_ANGLE_TOL = 20.0  # degrees; most true near-planar matches' normals agree within it (docs/quality.md)
 TWO_POINT_QUERY = 256  # nearest matched points searched for the neighbours beyond the minimum length
@@ -206,6 +213,8 @@ def _check_options(options: QRegOptions) -> None:
         value = getattr(options, name)
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
             raise ValueError(f"{name} must be an integer >= 0, got {value!r}")
+    if options.two_point_gate not in TWO_POINT_GATES:
+        raise ValueError(f"two_point_gate must be one of {', '.join(TWO_POINT_GATES)}, got {options.two_point_gate!r}")
     if options.support not in SUPPORT_MODES:
         raise ValueError(f"support must be one of {', '.join(SUPPORT_MODES)}, got {options.support!r}")
     angle = options.support_angle
@@ -249,6 +258,8 @@ class _Search:
         self.weights = problem.weights(options.use_scores)
         self.cos_min = float(np.cos(np.radians(options.support_angle)))
         self.w_max = 1.0 if self.weights is None else max(float(np.max(self.weights)), 1e-300)
+        # the normal supports keep their own (normal-consistent) gate and MSAC pick
+        self.profile_rule = options.two_point_gate == "profile" and options.support == "distance"
 
     def score(self, R, t):
         """Section 3.3's support; "normals": an inlier's quadric normals must agree (core/support)."""
@@ -272,6 +283,28 @@ class _Search:
         return (np.concatenate([R, R2]), np.concatenate([t, t2]), np.concatenate([anchors, pairs[:, 0]]),
                 merge_scores(scores, s2))
 
+    def profile_support(self, lo) -> float:
+        """:func:`qreg3d.core.support.profile_support` of a LO result's pose, weights divided by their maximum."""
+        problem = self.problem
+        return profile_support(lo.R, lo.t, problem.p, problem.q, problem.threshold, self.weights) / self.w_max
+
+    def two_point_wanted(self, lo, gate_share: float) -> bool:
+        """The two-point gate on the first LO's pose (``QRegOptions.two_point_gate``)."""
+        options = self.options
+        if not self.profile_rule:
+            return lo.support / self.w_max < options.two_point_below * gate_share
+        self.diagnostics["lo_profile_support"] = support = self.profile_support(lo)
+        return support < options.two_point_below * PROFILE_GATE_SHARE
+
+    def second_wins(self, lo, lo2) -> bool:
+        """Does the LO from both kinds of hypotheses beat the first one?  "count": lower MSAC cost;
+        "profile": higher profile support (the two costs are at different scales), ties by MSAC cost."""
+        if not self.profile_rule:
+            return bool(lo2.cost < lo.cost)
+        a, b = self.diagnostics["lo_profile_support"], self.profile_support(lo2)
+        self.diagnostics["two_point_profile_support"] = b
+        return bool(b > a or (b == a and lo2.cost < lo.cost))
+
     def local_optimisation(self, R, t, anchors, scores, timings):
         """Section 3.3: the LO from the best distinct hypotheses, then, where its support is low, again with the
         two-point hypotheses; returns (best R, best t, and the hypotheses R, t, scores the runner-up reads)."""
@@ -292,12 +325,15 @@ class _Search:
 
         with timed(timings, "local_optimisation"):
             lo, lo_diag = lo_from(R, t, anchors, scores)
-        if options.two_point != "off" and lo.support / self.w_max < options.two_point_below * gate_share:
+        if options.two_point != "off" and self.two_point_wanted(lo, gate_share):
             with timed(timings, "two_point"):  # the LO again, its starts now from both kinds of hypotheses
                 R, t, anchors, scores = self.with_two_point(R, t, anchors, scores)
+                if self.profile_rule:  # the second LO's starts and costs by the support profile
+                    residuals = NormalGatedResiduals(problem.p, problem.q, fr.normals_p, fr.normals_q, None,
+                                                     problem.threshold)
                 lo2, lo2_diag = lo_from(R, t, anchors, scores)
-                diagnostics["two_point_used"] = bool(lo2.cost < lo.cost)  # lower MSAC cost wins
-                if lo2.cost < lo.cost:
+                diagnostics["two_point_used"] = self.second_wins(lo, lo2)
+                if diagnostics["two_point_used"]:
                     lo, lo_diag = lo2, lo2_diag
         best_R, best_t = lo.R, lo.t
         diagnostics.update(lo_diag)
