@@ -84,7 +84,7 @@ class QRegOptions(LocalOptimisationOptions):
     two_point_anchors: int = 512
     two_point_neighbours: int = 12
     two_point_below: float = 20.0
-    two_point_gate: str = "count"
+    two_point_gate: str = "profile"
     support: str = "distance"
     support_angle: float = 30.0
     support_gate_share: float = 0.65
