@@ -69,17 +69,18 @@ def profile_support(R, t, p, q, threshold: float, weights=None) -> float:
 
 class NormalGatedResiduals:
     """Squared residuals ``|R_s p_i + t_s - q_i|^2`` (S, K), ``inf`` where match i's normals disagree under R_s
-    (:func:`normal_agreement`; ``cos_min=None``: no normal test): a drop-in for :class:`qreg3d.core.scoring.PoseResiduals` in the local
-    optimisation, so a disagreeing match is an outlier at every threshold and costs tau^2.  With ``threshold``
-    (the support profile), a residual below it becomes ``tau^2 profile_cost(r^2 / tau^2)`` (monotone, the same
-    inliers at tau, r^2 itself beyond it), so the MSAC costs the LO compares are the profile's.
+    (:func:`normal_agreement`; ``cos_min=None``: no normal test, as qreg's profile two-point rule uses): a drop-in
+    for :class:`qreg3d.core.scoring.PoseResiduals` in the local optimisation, so a disagreeing match is an
+    outlier at every threshold and costs tau^2.  With ``threshold`` (the support profile), a residual below it
+    becomes ``tau^2 profile_cost(r^2 / tau^2)`` (monotone, the same inliers at tau, r^2 itself beyond it), so
+    the MSAC costs the LO compares are the profile's.
 
-    Args: p, q, n_p, n_q (K, 3) matched points and unit normals; cos_min: cosine of the agreement angle;
+    Args: p, q, n_p, n_q (K, 3) matched points and unit normals; cos_min: cosine of the agreement angle or None;
     threshold: tau for the profile, None for plain squared residuals.
     ``__call__(R (S, 3, 3), t (S, 3))`` -> (S, K) float64.
     """
 
-    def __init__(self, p, q, n_p, n_q, cos_min: float, threshold: float | None = None):
+    def __init__(self, p, q, n_p, n_q, cos_min: float | None, threshold: float | None = None):
         self.residuals, self.columns, self.cos_min = PoseResiduals(p, q), _normal_columns(n_p, n_q), cos_min
         self.threshold = threshold
 

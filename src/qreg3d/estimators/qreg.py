@@ -52,14 +52,15 @@ class QRegOptions(LocalOptimisationOptions):
             They are scored like the one-point ones and join the LO starts.
         two_point_anchors, two_point_neighbours: sizes of those pair sets (cost ~ anchors x K, neighbours x K).
         two_point_below: the two-point hypotheses are only formed when the local optimisation's pose (``q``: the
-            best one-point hypothesis) has less support than this (inliers; weights divided by their maximum);
-            then the LO runs again from both kinds of hypotheses and the lower MSAC cost wins.  Above it the
+            best one-point hypothesis) has less support than this (inliers; weights divided by their maximum;
+            scaled for "profile" below); then the LO runs again from both kinds of hypotheses.  Above it the
             one-point search has found the pose and the pairs only cost time (docs/quality.md); ``inf``: always.
-        two_point_gate: with ``support="distance"``, "count" (the gate above, the lower MSAC cost wins) or
-            "profile": the gate compares the LO pose's support profile (:func:`qreg3d.core.support.profile_support`,
-            which a wrong pose's chance inliers barely raise at any tau) with 0.6 x ``two_point_below``; the second
-            LO picks its start and accepts refits by the profile's cost, and the higher profile support wins
-            (docs/quality.md).  ``q`` and the normal supports keep "count".
+        two_point_gate: with ``support="distance"``, "count" (the gate on the inlier count, the lower MSAC cost
+            wins; the rule before issue 22) or "profile" (the default): the gate compares the LO pose's support
+            profile (:func:`qreg3d.core.support.profile_support`, which a wrong pose's chance inliers barely raise
+            at any tau) with 0.6 x ``two_point_below``; the second LO picks its start and accepts refits by the
+            profile's cost, and the higher profile support wins (docs/quality.md).  ``q`` and the normal supports
+            keep "count".
         support: what counts as an inlier wherever support decides between poses (hypothesis scoring, the
             local optimisation's inlier sets and MSAC costs, the two-point gate): "distance" (the paper's, section
             3.3: residual below the threshold) or "normals" (also ``|n_q . R n_p| >= cos(support_angle)`` for
