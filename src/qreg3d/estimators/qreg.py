@@ -55,12 +55,12 @@ class QRegOptions(LocalOptimisationOptions):
             best one-point hypothesis) has less support than this (inliers; weights divided by their maximum;
             scaled for "profile" below); then the LO runs again from both kinds of hypotheses.  Above it the
             one-point search has found the pose and the pairs only cost time (docs/quality.md); ``inf``: always.
-        two_point_gate: with ``support="distance"``, "count" (the gate on the inlier count, the lower MSAC cost
-            wins; the rule before issue 22) or "profile" (the default): the gate compares the LO pose's support
-            profile (:func:`qreg3d.core.support.profile_support`, which a wrong pose's chance inliers barely raise
-            at any tau) with 0.6 x ``two_point_below``; the second LO picks its start and accepts refits by the
-            profile's cost, and the higher profile support wins (docs/quality.md).  ``q`` and the normal supports
-            keep "count".
+        two_point_gate: with ``support="distance"``, "count" (the default: the gate on the inlier count, the
+            lower MSAC cost wins) or "profile" (issue 22, not the default, docs/quality.md): the gate compares the
+            LO pose's support profile (:func:`qreg3d.core.support.profile_support`, which a wrong pose's chance
+            inliers barely raise at any tau) with 0.6 x ``two_point_below``; the second LO picks its start and
+            accepts refits by the profile's cost, and the higher profile support wins.  ``q`` and the normal
+            supports keep "count".
         support: what counts as an inlier wherever support decides between poses (hypothesis scoring, the
             local optimisation's inlier sets and MSAC costs, the two-point gate): "distance" (the paper's, section
             3.3: residual below the threshold) or "normals" (also ``|n_q . R n_p| >= cos(support_angle)`` for
@@ -85,7 +85,7 @@ class QRegOptions(LocalOptimisationOptions):
     two_point_anchors: int = 512
     two_point_neighbours: int = 12
     two_point_below: float = 20.0
-    two_point_gate: str = "profile"
+    two_point_gate: str = "count"
     support: str = "distance"
     support_angle: float = 30.0
     support_gate_share: float = 0.65
