@@ -12,7 +12,6 @@ from pathlib import Path
 
 from .. import api
 from ..estimators import check_method, describe, methods, required_options
-from ..lab.bench import HARNESS_OPTIONS
 from ..checks import only_with
 from ..frontend.clouds import KEYPOINT_CAP
 
@@ -264,6 +263,8 @@ def _train(args) -> int:
 
 
 def _methods(args) -> int:
+    from ..lab.bench import HARNESS_OPTIONS  # here: the harness is not needed to start every command (issue 21)
+
     width = max(map(len, methods()))
     for name in methods():
         need = required_options(name)
