@@ -15,6 +15,7 @@ the clouds sit.  Used by ``benchmarks/trust_methods.py``.
 """
 from __future__ import annotations
 
+import importlib.util
 from pathlib import Path
 
 import numpy as np
@@ -40,12 +41,12 @@ def _self_similar_cases(kinds, seeds, with_fpfh):
             pr = self_similar_pair(kind, seed)
             radius = 1.5 * median_spacing(pr.target)
             made = [("gt-2%", lambda: _gt_matches(pr.source, pr.target, pr.transformation, 2000, 0.02, seed, radius))]
-            if with_fpfh:
+            if with_fpfh and importlib.util.find_spec("open3d") is not None:  # FPFH needs Open3D
                 made.append(("fpfh", lambda: _fpfh_matches(pr.source, pr.target, 0.25)))
             for suffix, make in made:
                 try:
                     p, q = make()
-                except (ImportError, ValueError):  # no Open3D, too few points, too little overlap
+                except ValueError:  # too few points, too little overlap
                     continue
                 out.append(TrustCase(f"self-similar/{pr.name}/{suffix}", f"self-similar-{kind}", split, pr.source,
                                      pr.target, p, q, pr.transformation))
@@ -86,11 +87,8 @@ def build_method_cases(data_root=None, *, kinds=("corridor", "road", "tunnel", "
                        seeds=(0, 1, 2), with_fpfh: bool = True) -> list[TrustCase]:
     """The suite; ``data_root`` None: the self-similar synthetic cases only."""
     cases = _self_similar_cases(kinds, seeds, with_fpfh)
-    if data_root is not None and with_fpfh:
-        try:
-            cases += _lidar_cases(Path(data_root))
-        except ImportError:  # no Open3D: no FPFH matches
-            pass
+    if data_root is not None and with_fpfh and importlib.util.find_spec("open3d") is not None:  # FPFH needs Open3D
+        cases += _lidar_cases(Path(data_root))
     return cases
 
 

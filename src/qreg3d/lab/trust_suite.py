@@ -170,7 +170,8 @@ def _threedmatch_cases(root, real_limit, ratios, K, with_fpfh, new_suite) -> lis
                                  np.linalg.inv(pr.transformation), ratios=NEW_RATIOS, K=K, radius=0.025,
                                  fpfh_voxel=0.05, success=("rmse", 0.2), eval_radius=0.0375, seed=1000 + i,
                                  with_fpfh=with_fpfh)
-    if (root / "stanford_bunny").is_dir() and with_fpfh:  # a fragment against an unrelated object
+    if (root / "stanford_bunny").is_dir() and with_fpfh and importlib.util.find_spec("open3d") is not None:
+        # a fragment against an unrelated object
         from ..data import load_bunny
 
         bunny = load_bunny(root / "stanford_bunny", limit=1)[0].source
@@ -178,7 +179,7 @@ def _threedmatch_cases(root, real_limit, ratios, K, with_fpfh, new_suite) -> lis
         for pr in pairs[:4]:
             try:
                 pq = _fpfh_matches(pr.source, bunny, 0.05)
-            except (ImportError, ValueError):
+            except ValueError:  # too few FPFH matches
                 continue
             cases.append(TrustCase(f"unrelated/bunny-vs-{pr.name}", "unrelated", "test", pr.source, bunny,
                                    pq[0], pq[1], None))
