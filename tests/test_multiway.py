@@ -56,9 +56,14 @@ def room():
     return clouds, gt, cache, clean
 
 
-def _replay(cache, wrong=()):
-    """A map_fn that returns the recorded edges, those in ``wrong`` with a wrong pose (still confident): edge
-    (i, j) moved by WRONG^(i + 1), so that no two wrong edges agree on a pose."""
+def _low(e):
+    """Edge ``e`` as Q-REG would report it without confidence (its ICP-refined pose kept)."""
+    return replace(e, kept=False, trusted=False, confidence=0.1, reason="pairwise: low confidence 0.10 (test)")
+
+
+def _replay(cache, wrong=(), low=()):
+    """A map_fn that returns the recorded edges, those in ``wrong`` with a wrong pose (still confident, unless
+    also in ``low``): edge (i, j) moved by WRONG^(i + 1), so that no two wrong edges agree on a pose."""
     def run(fn, tasks):
         if fn is prepare_scan:
             yield from map(fn, tasks)
@@ -66,7 +71,8 @@ def _replay(cache, wrong=()):
         for t in tasks:
             e = cache[t[0], t[1]]
             bad = np.linalg.matrix_power(WRONG, e.i + 1)
-            yield replace(e, transformation=e.transformation @ bad) if (e.i, e.j) in wrong else e
+            e = replace(e, transformation=e.transformation @ bad) if (e.i, e.j) in wrong else e
+            yield _low(e) if (e.i, e.j) in low else e
     return run
 
 
@@ -105,6 +111,33 @@ def test_every_edge_of_one_scan_wrong_leaves_it_unregistered(room):
     rot, trans = _max_errors(res.poses, gt, skip={4})
     assert rot < 0.5 and trans < 0.02
     assert len(res.merged()) == sum(len(c) for c in clouds[:4])
+
+
+@pytest.mark.parametrize("pairs", ["all", "sequential"])
+def test_low_confidence_edges_a_closed_cycle_confirms_are_kept(room, pairs):
+    """Every edge of scan 4 without confidence (redkitchen's frag34): triangles of two of them and a trusted
+    edge close, so they are admitted; a low-confidence wrong edge closes nothing and stays out."""
+    clouds, gt, cache, clean = room
+    four = {(k, 4) for k in range(4)}
+    res = register_many(clouds, VOXEL, pairs=pairs, map_fn=_replay(cache, {(0, 1)}, four | {(0, 1)}))
+    assert res.unregistered == []
+    mine = [e for e in res.edges if (e.i, e.j) in four and e.kept]
+    assert mine and all("confirmed by the closed cycle" in e.reason for e in mine)
+    wrong = next(e for e in res.edges if (e.i, e.j) == (0, 1))
+    assert not wrong.kept and wrong.reason.startswith("pairwise: low confidence")
+    rot, trans = _max_errors(res.poses, gt)
+    assert rot < 0.5 and trans < 0.02, (rot, trans)
+
+
+def test_low_confidence_wrong_edges_stay_rejected(room):
+    """Every edge of scan 4 low-confidence and wrong (each differently): no triangle closes, scan 4 stays
+    unregistered and the others are unaffected."""
+    clouds, gt, cache, clean = room
+    four = {(k, 4) for k in range(4)}
+    res = register_many(clouds, VOXEL, map_fn=_replay(cache, four, four))
+    assert res.unregistered == [4] and "pairwise: low confidence" in res.messages[4]
+    rot, trans = _max_errors(res.poses, gt, skip={4})
+    assert rot < 0.5 and trans < 0.02
 
 
 def test_a_scan_that_overlaps_nothing_is_unregistered(room):

@@ -38,7 +38,8 @@ class Edge:
 
     transformation: (4, 4) float64 after ICP.  confidence: Q-REG's calibrated confidence.  fitness: ICP's
     inlier share.  information: (6, 6) float64 (rotation first, in frame i).  kept: used by the graph;
-    otherwise ``reason`` says why not.  seconds: time spent on the edge.
+    otherwise ``reason`` says why not (a kept low-confidence edge: the cycle that confirmed it).  seconds: time
+    spent on the edge.  trusted: Q-REG called the pose reliable (else only a closed cycle can admit it).
     """
 
     i: int
@@ -50,6 +51,7 @@ class Edge:
     kept: bool
     reason: str = ""
     seconds: float = 0.0
+    trusted: bool = True
 
 
 @dataclass(frozen=True)
@@ -144,28 +146,48 @@ def prepare_scan(task) -> Scan:
 
 def _edge_task(task) -> Edge:
     """One edge, a picklable ``(i, j, source, target, voxel, options)`` task (source, target: :class:`Scan`):
-    Q-REG on the prepared scans, then ICP on the fine clouds (cut-offs ``ICP_SCHEDULE`` voxels)."""
+    Q-REG on the prepared scans, then ICP on the fine clouds (cut-offs ``ICP_SCHEDULE`` voxels), also from a
+    low-confidence pose: such an edge can still be admitted by a closed cycle (:func:`_confirm_by_cycles`)."""
     import time
 
     i, j, source, target, voxel, options = task
     start = time.perf_counter()
     res = register_clouds(source.front, target.front, voxel_size=voxel, **options)
-    T, fit, info = res.transformation, 0.0, np.zeros((6, 6))
-    if res.reliable:
-        for f in ICP_SCHEDULE:
-            out = icp(source.fine, target.fine, T, max_distance=f * voxel, target_normals=target.normals)
-            T, fit, info = out.transformation, out.fitness, out.information
+    T = res.transformation
+    for f in ICP_SCHEDULE:
+        out = icp(source.fine, target.fine, T, max_distance=f * voxel, target_normals=target.normals)
+        T, fit, info = out.transformation, out.fitness, out.information
     reason = "" if res.reliable else f"pairwise: {res.message}"
-    if res.reliable and fit < MIN_FITNESS:
-        reason = f"ICP fitness {fit:.3f} < {MIN_FITNESS}"
+    if fit < MIN_FITNESS:
+        reason = f"ICP fitness {fit:.3f} < {MIN_FITNESS}" + (f"; {reason}" if reason else "")
     return Edge(i, j, T, float(res.confidence), float(fit), info, not reason, reason,
-                time.perf_counter() - start)
+                time.perf_counter() - start, bool(res.reliable))
 
 
 def _closure(edges: dict, a: int, b: int, c: int) -> tuple[float, float]:
     """(rotation deg, translation) of ``T_ac^-1 T_ab T_bc``, the motion around triangle a < b < c."""
     D = np.linalg.solve(edges[a, c].transformation, edges[a, b].transformation @ edges[b, c].transformation)
     return float(rotation_angle_deg(D[:3, :3])), float(np.linalg.norm(D[:3, 3]))
+
+
+def _confirm_by_cycles(edges: list[Edge], voxel: float) -> list[Edge]:
+    """Admit the low-confidence edges (Q-REG not reliable, ICP overlap >= ``MIN_FITNESS``) that lie on a closed
+    triangle (the cycle tolerances) of which at least one edge is trusted and kept: the cycle is the evidence
+    (two independent pairwise poses agreeing with a trusted one).  Admitted edges are not used to confirm others;
+    :func:`_cycle_check` then checks them with the rest (ties: low confidence goes first)."""
+    by = {(e.i, e.j): e for e in edges}
+    kept = {k for k, e in by.items() if e.kept and e.trusted}
+    low = {k for k, e in by.items() if not e.kept and e.reason.startswith("pairwise: ")}  # only Q-REG said no
+    confirmed = {}
+    for a, b, c in itertools.combinations(sorted({x for k in kept | low for x in k}), 3):
+        tri = [(a, b), (b, c), (a, c)]
+        if not all(t in kept | low for t in tri) or not any(t in kept for t in tri) or not any(t in low for t in tri):
+            continue
+        rot, trans = _closure(by, a, b, c)
+        if rot < CYCLE_ROTATION_DEG and trans < CYCLE_VOXELS * voxel:
+            confirmed.update({t: (a, b, c) for t in tri if t in low and t not in confirmed})
+    return [replace(e, kept=True, reason=f"low confidence {e.confidence:.2f}, confirmed by the closed cycle "
+                    f"{confirmed[e.i, e.j]}") if (e.i, e.j) in confirmed else e for e in edges]
 
 
 def _cycle_check(edges: list[Edge], voxel: float, reference: int) -> list[Edge]:
@@ -262,11 +284,13 @@ def register_many(clouds,
         return i, j, scans[j], scans[i], voxel_size, options
 
     t_edges, tol = time.perf_counter(), (CYCLE_ROTATION_DEG, CYCLE_VOXELS * voxel_size)
-    edges = _cycle_check(_map(map_fn, [task(i, j) for i, j in candidate_pairs(n, pairs)]), voxel_size, reference)
+    edges = _map(map_fn, [task(i, j) for i, j in candidate_pairs(n, pairs)])
+    edges = _cycle_check(_confirm_by_cycles(edges, voxel_size), voxel_size, reference)
     if isinstance(pairs, str) and pairs == "sequential":  # loop closures near the first solution, then all again
         fine = [s.fine for s in scans]
         loops = loop_candidates(solve_graph(n, edges, reference, *tol)[0], fine, {(e.i, e.j) for e in edges})
-        edges = _cycle_check(edges + _map(map_fn, [task(i, j) for i, j in loops]), voxel_size, reference)
+        edges = _confirm_by_cycles(edges + _map(map_fn, [task(i, j) for i, j in loops]), voxel_size)
+        edges = _cycle_check(edges, voxel_size, reference)
     t_graph = time.perf_counter()
     poses, edges = solve_graph(n, edges, reference, *tol)
     messages = {}
