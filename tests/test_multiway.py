@@ -140,6 +140,30 @@ def test_low_confidence_wrong_edges_stay_rejected(room):
     assert rot < 0.5 and trans < 0.02
 
 
+def test_low_confidence_edges_wrong_alike_are_vetoed_by_trusted_ones(room):
+    """Scan 4 placed wrong in the same way (consistently) by its low-confidence edges to scans 2 and 3 (the
+    bunny's bun180), its edge to 0 low-confidence and wrong otherwise, only (1, 4) trusted: the triangle of the
+    two with the trusted edge (2, 3) closes, but those with two trusted edges through (1, 4) stay open, so
+    neither is admitted and the map is unaffected."""
+    clouds, gt, cache, clean = room
+    low, W = {(0, 4), (2, 4), (3, 4)}, {0: WRONG @ WRONG}
+
+    def run(fn, tasks):
+        if fn is prepare_scan:
+            yield from map(fn, tasks)
+            return
+        for t in tasks:
+            e = cache[t[0], t[1]]
+            moved = replace(e, transformation=e.transformation @ W.get(e.i, WRONG))
+            yield _low(moved) if (e.i, e.j) in low else e
+
+    res = register_many(clouds, VOXEL, map_fn=run)
+    assert not any(e.kept for e in res.edges if (e.i, e.j) in low)
+    assert res.unregistered == []
+    rot, trans = _max_errors(res.poses, gt)
+    assert rot < 0.5 and trans < 0.02, (rot, trans)
+
+
 def test_a_scan_that_overlaps_nothing_is_unregistered(room):
     clouds, gt, cache, clean = room
     other = render_scan(make_scene("room", 5), _camera(0.0), np.random.default_rng(9), resolution=(160, 120))

@@ -173,12 +173,14 @@ def _closure(edges: dict, a: int, b: int, c: int) -> tuple[float, float]:
 def _confirm_by_cycles(edges: list[Edge], voxel: float) -> list[Edge]:
     """Admit the low-confidence edges (Q-REG not reliable, ICP overlap >= ``MIN_FITNESS``) that lie on a closed
     triangle (the cycle tolerances) of which at least one edge is trusted and kept: the cycle is the evidence
-    (two independent pairwise poses agreeing with a trusted one).  Admitted edges are not used to confirm others;
-    :func:`_cycle_check` then checks them with the rest (ties: low confidence goes first)."""
+    (two pairwise poses agreeing with a trusted one), unless a triangle it forms with two trusted kept edges
+    stays open (the trusted evidence contradicts it: the bunny's bun180, placed wrong alike against bun000 and
+    bun045).  Admitted edges are not used to confirm others; :func:`_cycle_check` then checks them with the rest
+    (ties: low confidence goes first)."""
     by = {(e.i, e.j): e for e in edges}
     kept = {k for k, e in by.items() if e.kept and e.trusted}
     low = {k for k, e in by.items() if not e.kept and e.reason.startswith("pairwise: ")}  # only Q-REG said no
-    confirmed = {}
+    confirmed, vetoed = {}, set()
     for a, b, c in itertools.combinations(sorted({x for k in kept | low for x in k}), 3):
         tri = [(a, b), (b, c), (a, c)]
         if not all(t in kept | low for t in tri) or not any(t in kept for t in tri) or not any(t in low for t in tri):
@@ -186,6 +188,9 @@ def _confirm_by_cycles(edges: list[Edge], voxel: float) -> list[Edge]:
         rot, trans = _closure(by, a, b, c)
         if rot < CYCLE_ROTATION_DEG and trans < CYCLE_VOXELS * voxel:
             confirmed.update({t: (a, b, c) for t in tri if t in low and t not in confirmed})
+        elif sum(t in kept for t in tri) == 2:  # two trusted edges contradict it: never admitted
+            vetoed |= {t for t in tri if t in low}
+    confirmed = {t: tri for t, tri in confirmed.items() if t not in vetoed}
     return [replace(e, kept=True, reason=f"low confidence {e.confidence:.2f}, confirmed by the closed cycle "
                     f"{confirmed[e.i, e.j]}") if (e.i, e.j) in confirmed else e for e in edges]
 
