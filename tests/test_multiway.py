@@ -61,16 +61,17 @@ def _low(e):
     return replace(e, kept=False, trusted=False, confidence=0.1, reason="pairwise: low confidence 0.10 (test)")
 
 
-def _replay(cache, wrong=(), low=()):
+def _replay(cache, wrong=(), low=(), motion=None):
     """A map_fn that returns the recorded edges, those in ``wrong`` with a wrong pose (still confident, unless
-    also in ``low``): edge (i, j) moved by WRONG^(i + 1), so that no two wrong edges agree on a pose."""
+    also in ``low``): edge (i, j) moved by ``motion[i]``, default WRONG^(i + 1), so that no two wrong edges
+    agree on a pose."""
     def run(fn, tasks):
         if fn is prepare_scan:
             yield from map(fn, tasks)
             return
         for t in tasks:
             e = cache[t[0], t[1]]
-            bad = np.linalg.matrix_power(WRONG, e.i + 1)
+            bad = np.linalg.matrix_power(WRONG, e.i + 1) if motion is None else motion.get(e.i)
             e = replace(e, transformation=e.transformation @ bad) if (e.i, e.j) in wrong else e
             yield _low(e) if (e.i, e.j) in low else e
     return run
@@ -146,18 +147,8 @@ def test_low_confidence_edges_wrong_alike_are_vetoed_by_trusted_ones(room):
     two with the trusted edge (2, 3) closes, but those with two trusted edges through (1, 4) stay open, so
     neither is admitted and the map is unaffected."""
     clouds, gt, cache, clean = room
-    low, W = {(0, 4), (2, 4), (3, 4)}, {0: WRONG @ WRONG}
-
-    def run(fn, tasks):
-        if fn is prepare_scan:
-            yield from map(fn, tasks)
-            return
-        for t in tasks:
-            e = cache[t[0], t[1]]
-            moved = replace(e, transformation=e.transformation @ W.get(e.i, WRONG))
-            yield _low(moved) if (e.i, e.j) in low else e
-
-    res = register_many(clouds, VOXEL, map_fn=run)
+    low = {(0, 4), (2, 4), (3, 4)}
+    res = register_many(clouds, VOXEL, map_fn=_replay(cache, low, low, {0: WRONG @ WRONG, 2: WRONG, 3: WRONG}))
     assert not any(e.kept for e in res.edges if (e.i, e.j) in low)
     assert res.unregistered == []
     rot, trans = _max_errors(res.poses, gt)
