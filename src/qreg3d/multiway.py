@@ -255,8 +255,9 @@ def register_many(clouds,
                   map_fn=None,
                   **options) -> MultiwayResult:
     """Register many scans into the frame of one: pairwise :func:`qreg3d.register_clouds` edges, each refined by
-    point-to-plane ICP (:func:`qreg3d.icp.icp`), kept only when Q-REG calls the pose reliable, ICP finds overlap
-    and the triangles of edges close; then a pose graph (least squares on SE(3)).  Deterministic.
+    point-to-plane ICP (:func:`qreg3d.icp.icp`), kept only when Q-REG calls the pose reliable (or a closed
+    triangle with a trusted edge confirms it), ICP finds overlap and the triangles of edges close; then a pose
+    graph (least squares on SE(3)).  Deterministic.
 
     Args:
         clouds: sequence of (N_i, 3) raw scans (numpy, torch or open3d), at least 2, no two the same.
