@@ -333,6 +333,24 @@ def test_cli_progress_bar_over_the_edges_leaves_the_poses_alone(room, tmp_path, 
     assert (tmp_path / "bar.txt").read_text() == (tmp_path / "quiet.txt").read_text()  # %.17g: bit for bit
 
 
+def test_cli_dask_executor_writes_the_poses_of_the_local_run(room, tmp_path):
+    """`register-many --executor dask` (a local cluster of 2 worker processes) writes the poses file of the
+    built-in map, byte for byte (%.17g), and leaves the caller's environment as it was."""
+    pytest.importorskip("distributed", reason="the dask extra (pip install 'qreg3d[dask]') is absent")
+    from qreg3d.cli import main
+    from qreg3d.data.io import write_points
+
+    paths = [str(tmp_path / f"s{k}.npy") for k in range(3)]
+    for p, c in zip(paths, room[0][:3]):
+        write_points(p, c)
+    args = ["register-many", *paths, "--voxel-size", str(VOXEL), "--pairs", "sequential", "--no-progress"]
+    environ = dict(os.environ)
+    assert main([*args, "-o", str(tmp_path / "local.txt")]) == 0
+    assert main([*args, "-o", str(tmp_path / "dask.txt"), "--executor", "dask", "--workers", "2"]) == 0
+    assert dict(os.environ) == environ
+    assert (tmp_path / "dask.txt").read_text() == (tmp_path / "local.txt").read_text()
+
+
 def test_sequential_adds_loop_closures_near_the_first_solution(room):
     clouds, gt, cache, clean = room
     res = register_many(clouds, VOXEL, pairs="sequential", map_fn=_replay(cache))

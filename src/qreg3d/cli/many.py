@@ -32,12 +32,14 @@ def _edge_map(args):
 
         what = "scans" if fn is prepare_scan else "edges"
         if args.executor == "dask":
-            from distributed import Client, LocalCluster
-
             from contextlib import nullcontext
 
-            with (LocalCluster(n_workers=args.workers, threads_per_worker=1, dashboard_address=None)
-                  if args.scheduler is None else nullcontext()) as cluster, \
+            from distributed import Client, LocalCluster
+
+            from ..lab.executors import kept_environ
+
+            with kept_environ(), (LocalCluster(n_workers=args.workers, threads_per_worker=1, dashboard_address=None)
+                                  if args.scheduler is None else nullcontext()) as cluster, \
                     Client(args.scheduler or cluster) as client:
                 futures = client.map(fn, tasks, pure=False)
                 yield from _progress((f.result() for f in futures), len(tasks), what, args.progress)

@@ -17,6 +17,7 @@ so the scheduler holds a window of pairs, not the whole dataset.
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import importlib.util
 import os
@@ -98,6 +99,17 @@ def _restore_environ(before: dict) -> None:
     for key in set(os.environ) - set(before):
         del os.environ[key]
     os.environ.update(before)
+
+
+@contextlib.contextmanager
+def kept_environ():
+    """``os.environ`` as it was on entry, again on exit: a LocalCluster's nannies write their workers' settings
+    into it (see :func:`_on_dask`)."""
+    before = dict(os.environ)
+    try:
+        yield
+    finally:
+        _restore_environ(before)
 
 
 def _on_dask(run_pair, pending, cfg, protocol, pairs, todo):
