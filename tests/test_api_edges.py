@@ -198,3 +198,11 @@ def test_match_features_top_k_keeps_the_k_nearest_of_each_point():
             match(fa, fb, mutual=False, top_k=bad)
     with pytest.raises(ValueError, match="top_k: only with features='fpfh'"):
         qreg3d.frontend.match_clouds(fa, fb, 0.05, features="learned", top_k=2)
+
+
+def test_a_file_path_instead_of_points_says_to_read_it(tmp_path):
+    from pathlib import Path
+
+    for path in ("scan.ply", Path(tmp_path) / "scan.ply"):
+        with pytest.raises(TypeError, match=r"source: got the path .*scan\.ply.*qreg3d\.read_points\(path\)"):
+            qreg3d.register_clouds(path, np.zeros((100, 3)), voxel_size=0.05)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 
 import numpy as np
 
@@ -152,6 +153,8 @@ def string(x, name: str) -> str:
 
 def as_points(x, name: str) -> np.ndarray:
     """(N, 3) float64 array from a numpy array, torch tensor or open3d PointCloud (imported lazily)."""
+    if isinstance(x, (str, os.PathLike)):  # a common first try; say what works instead of "dtype <U10"
+        raise TypeError(f"{name}: got the path {str(x)!r}, not points; read the file first: qreg3d.read_points(path)")
     module = type(x).__module__
     if module.startswith("open3d"):
         x = np.asarray(x.points)
